@@ -1,0 +1,1 @@
+"""Environments, transition datasets, metrics and evaluation runners."""

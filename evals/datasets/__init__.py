@@ -1,0 +1,1 @@
+"""Transition datasets: the Word2World format, the builder, planning task sets."""

@@ -1,0 +1,1 @@
+"""Text environments behind one typed interface, registered by name."""

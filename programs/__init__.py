@@ -1,0 +1,1 @@
+"""World-model programs and agents (``dspy.Module`` s), registered by name."""

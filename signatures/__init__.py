@@ -1,0 +1,1 @@
+"""Typed ``dspy.Signature`` s whose docstrings carry the paper's instructions."""
