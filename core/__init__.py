@@ -8,4 +8,9 @@ Subpackages:
     worldevolver.evals       environments, datasets, metrics, runners
 """
 
+import os
+
+# litellm otherwise fetches its model price map over the network at import time.
+os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
+
 __version__ = "0.1.0"

@@ -1,0 +1,111 @@
+"""One factory from a litellm model string to a configured ``dspy.LM``.
+
+Every backend goes through litellm (``engine="litellm"``):
+
+* ``openai/<model>``, ``anthropic/<model>``, … — any litellm provider;
+* ``hosted_vllm/<model>`` with ``api_base`` (a vLLM OpenAI-compatible server);
+* ``local/<name>`` — the embedded llama.cpp model (:mod:`worldevolver.lm.local`).
+
+Generation defaults are the paper's: temperature 0, top-p 0.5, seed 42.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")  # never fetch the price map at import
+
+from worldevolver.lm.local import DEFAULT_LOCAL_MODEL, PROVIDER, register_local_provider  # noqa: E402
+from worldevolver.lm.replay import CACHE_MODES, CacheMode, ReplayStore, install_replay_store  # noqa: E402
+
+DEFAULT_MODEL = DEFAULT_LOCAL_MODEL
+DEFAULT_CACHE_DIR = Path(os.environ.get("WORLDEVOLVER_CACHE", Path.home() / ".cache" / "worldevolver")) / "llm"
+
+
+class LMConfig(BaseModel):
+    """Typed settings of one backbone.
+
+    Attributes:
+        model: litellm model string (``local/gemma-3-270m``, ``openai/gpt-4o-mini``, ``hosted_vllm/<m>``).
+        api_base: endpoint for self-hosted servers (required for ``hosted_vllm/``).
+        api_key: optional key; litellm otherwise reads the provider's environment variable.
+        temperature: sampling temperature (paper: 0).
+        top_p: nucleus mass (paper: 0.5).
+        seed: sampling seed (paper: 42).
+        max_tokens: completion budget per call.
+        timeout: seconds before a provider call is abandoned.
+        num_retries: retries on transient provider errors.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    model: str = DEFAULT_MODEL
+    api_base: str | None = None
+    api_key: str | None = Field(default=None, repr=False)
+    temperature: float = 0.0
+    top_p: float = 0.5
+    seed: int = 42
+    max_tokens: int = 256
+    timeout: float | None = 120.0
+    num_retries: int = 2
+
+    @property
+    def is_local(self) -> bool:
+        return self.model.startswith(f"{PROVIDER}/")
+
+
+def make_lm(model: str | LMConfig = DEFAULT_MODEL, **overrides: Any):
+    """Build a ``dspy.LM`` for a litellm model string.
+
+    Args:
+        model: a model string or a full :class:`LMConfig`.
+        **overrides: any :class:`LMConfig` field (temperature, top_p, seed, api_base, …).
+
+    Returns:
+        A ``dspy.LM`` on the litellm engine. Whether calls are recorded or replayed
+        is decided by :func:`configure_cache`, not here.
+
+    Raises:
+        ValueError: for a ``hosted_vllm/`` model without ``api_base`` or an empty model string.
+    """
+    import dspy
+
+    config = model.model_copy(update=overrides) if isinstance(model, LMConfig) else LMConfig(model=model, **overrides)
+    if not config.model or config.model.endswith("/"):
+        raise ValueError(f"model string {config.model!r} names no model")
+    if config.model.startswith("hosted_vllm/") and not config.api_base:
+        raise ValueError("hosted_vllm/ models need api_base (the vLLM server URL, e.g. http://localhost:8000/v1)")
+    if config.is_local:
+        register_local_provider()
+    kwargs: dict[str, Any] = {
+        "temperature": config.temperature,
+        "top_p": config.top_p,
+        "seed": config.seed,
+        "max_tokens": config.max_tokens,
+    }
+    if config.api_base:
+        kwargs["api_base"] = config.api_base
+    if config.api_key:
+        kwargs["api_key"] = config.api_key
+    if config.timeout is not None and not config.is_local:
+        kwargs["timeout"] = config.timeout
+    lm = dspy.LM(config.model, engine="litellm", cache=True, num_retries=config.num_retries, **kwargs)
+    lm.worldevolver_config = config
+    return lm
+
+
+def configure_cache(mode: CacheMode = "live", cache_dir: str | Path | None = None) -> ReplayStore:
+    """Route every LLM call of this process through a record/replay store.
+
+    Args:
+        mode: ``live`` (always call, store nothing), ``record`` (call and store),
+            ``replay`` (serve from the store; a miss is an error, never a call).
+        cache_dir: the store's directory (default ``~/.cache/worldevolver/llm``).
+    """
+    if mode not in CACHE_MODES:
+        raise ValueError(f"unknown cache mode {mode!r}; choose one of {', '.join(CACHE_MODES)}")
+    return install_replay_store(cache_dir or DEFAULT_CACHE_DIR, mode)

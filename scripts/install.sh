@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# Install worldevolver and its dependencies into ./.venv from the project's own files.
+#
+# llama-cpp-python is compiled from source for this CPU's vector extensions with
+# llama.cpp's AMX matmul path turned off (it segfaults on some Xeons when compiled
+# natively) and without pip's wheel cache (which may hold a native build).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY="${PYTHON:-python3}"
+[ -x .venv/bin/python ] || "$PY" -m venv .venv
+.venv/bin/python -m pip install -q --upgrade pip
+
+if [ -z "${CMAKE_ARGS:-}" ] && [ "$(uname -m)" = "x86_64" ]; then
+  flags="$(grep -m1 '^flags' /proc/cpuinfo || true)"
+  has() { case " $flags " in *" $1 "*) echo ON ;; *) echo OFF ;; esac; }
+  CMAKE_ARGS="-DGGML_NATIVE=OFF -DGGML_AVX=$(has avx) -DGGML_AVX2=$(has avx2) -DGGML_FMA=$(has fma)"
+  CMAKE_ARGS="$CMAKE_ARGS -DGGML_F16C=$(has f16c) -DGGML_AVX512=$(has avx512f)"
+  CMAKE_ARGS="$CMAKE_ARGS -DGGML_AMX_TILE=OFF -DGGML_AMX_INT8=OFF -DGGML_AMX_BF16=OFF"
+  export CMAKE_ARGS
+fi
+if ! .venv/bin/python -c "import llama_cpp" 2>/dev/null; then
+  echo "building llama-cpp-python (about 7 minutes on 2 cores) with CMAKE_ARGS=${CMAKE_ARGS:-<default>}"
+  .venv/bin/python -m pip install --no-cache-dir "llama-cpp-python==0.3.36"
+fi
+.venv/bin/python -m pip install -q -e ".[dev]"
+echo "installed: $(.venv/bin/worldevolver --version)"
