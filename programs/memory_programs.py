@@ -1,0 +1,85 @@
+"""The LLM side of semantic memory: the factorizer g and the preservation-rule critic, as DSPy modules.
+
+Both run on the world model's backbone in the ``paper`` preset. On the embedded
+local model their replies are constrained to the expected JSON shape with a
+llama.cpp grammar (``response_format``); elsewhere replies are parsed leniently
+and a malformed one counts as a failure, never as a crash.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import dspy
+
+from worldevolver.lm.calls import usage_of
+from worldevolver.memory.factorizers import CallableFactorizer
+from worldevolver.memory.semantic import Mismatch, RuleProposal
+from worldevolver.signatures.adapters import get_adapter
+from worldevolver.signatures.memory_ops import ExtractPreservationRules, FactorizeObservation, render_mismatch_batch
+
+TRIPLES_SCHEMA = {"type": "array", "maxItems": 24,
+                  "items": {"type": "array", "minItems": 3, "maxItems": 3, "items": {"type": "string"}}}
+RULES_SCHEMA = {"type": "array", "maxItems": 4,
+                "items": {"type": "object", "required": ["key", "text"],
+                          "properties": {"key": {"type": "string"}, "text": {"type": "string"}}}}
+
+
+def _json_config(lm: Any, schema: dict[str, Any], max_tokens: int) -> dict[str, Any]:
+    config: dict[str, Any] = {"max_tokens": max_tokens}
+    if str(getattr(lm, "model", "")).startswith("local/"):
+        config["response_format"] = {"type": "json_schema", "json_schema": {"name": "reply", "schema": schema}}
+    return config
+
+
+class LLMFactorizer(dspy.Module):
+    """g: observation text → (subject, predicate, object) triples, by the paper's factorizer prompt."""
+
+    uses_llm = True
+
+    def __init__(self, lm: Any, env: str, layout: str = "paper", max_tokens: int = 256):
+        super().__init__()
+        self.lm, self.env, self.max_tokens = lm, env, max_tokens
+        self.predictor = dspy.Predict(FactorizeObservation)
+        self.adapter = get_adapter("paper" if layout == "completion" else layout)
+        self.prompt_tokens = 0
+        self.completion_tokens = 0
+
+    def forward(self, observation: str) -> list[list[str]]:
+        with dspy.context(lm=self.lm, adapter=self.adapter):
+            pred = self.predictor(env=self.env, observation=observation,
+                                  config=_json_config(self.lm, TRIPLES_SCHEMA, self.max_tokens))
+        prompt, completion = usage_of(self.lm)
+        self.prompt_tokens += prompt
+        self.completion_tokens += completion
+        return pred.triples
+
+    def as_factorizer(self) -> CallableFactorizer:
+        """Wrap as a cached, failure-counting :class:`CallableFactorizer`."""
+        return CallableFactorizer(self)
+
+
+class RuleCritic(dspy.Module):
+    """The preservation-rule extractor: a batch of mismatches → ``{key, text}`` rules."""
+
+    uses_llm = True
+
+    def __init__(self, lm: Any, layout: str = "paper", max_tokens: int = 200):
+        super().__init__()
+        self.lm, self.max_tokens = lm, max_tokens
+        self.predictor = dspy.Predict(ExtractPreservationRules)
+        self.adapter = get_adapter("paper" if layout == "completion" else layout)
+        self.calls = 0
+        self.prompt_tokens = 0
+        self.completion_tokens = 0
+
+    def forward(self, env: str, mismatches: list[Mismatch]) -> list[RuleProposal]:
+        batch = [(m.state, m.action, m.prediction, m.gold_next) for m in mismatches]
+        self.calls += 1
+        with dspy.context(lm=self.lm, adapter=self.adapter):
+            pred = self.predictor(env=env, mismatches=render_mismatch_batch(batch),
+                                  config=_json_config(self.lm, RULES_SCHEMA, self.max_tokens))
+        prompt, completion = usage_of(self.lm)
+        self.prompt_tokens += prompt
+        self.completion_tokens += completion
+        return [RuleProposal.model_validate(r if isinstance(r, dict) else r.model_dump()) for r in pred.rules or []]
