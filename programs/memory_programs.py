@@ -83,3 +83,42 @@ class RuleCritic(dspy.Module):
         self.prompt_tokens += prompt
         self.completion_tokens += completion
         return [RuleProposal.model_validate(r if isinstance(r, dict) else r.model_dump()) for r in pred.rules or []]
+
+
+class TripleDiffCritic:
+    """A deterministic critic for the ``fast`` preset: preservation rules read off factorized triples.
+
+    For a mismatch (state o_t, action a, prediction ô, gold o_t+1) with g the template parser:
+
+    * every predicate p of a fact that held in o_t, still holds in o_t+1 and is missing from ô
+      yields rule ``<verb>.<p>``: after a ``<verb>`` action, facts ``X p Y`` that held still hold;
+    * a gold reply with no world-state change (``Nothing happens.`` and the like, which the parser
+      maps to ``(action, result, …)``) yields ``<verb>.no_effect``.
+
+    ``<verb>`` is the action's first word. No LLM call, and every rule traces to a triple difference.
+    """
+
+    uses_llm = False
+
+    def __init__(self, factorizer: Any):
+        self.factorizer = factorizer
+
+    def __call__(self, env: str, mismatches: list[Mismatch]) -> list[RuleProposal]:
+        proposals: dict[str, RuleProposal] = {}
+        for m in mismatches:
+            verb = (m.action.strip().split() or ["act"])[0].lower()
+            verb = "".join(ch for ch in verb if ch.isalnum()) or "act"
+            before, after = self.factorizer.factorize(m.state), self.factorizer.factorize(m.gold_next)
+            predicted = self.factorizer.factorize(m.prediction)
+            for triple in sorted((before & after) - predicted):
+                predicate = "_".join(triple.predicate.split()) or "state"
+                key = f"{verb}.{predicate}"
+                proposals.setdefault(key, RuleProposal(
+                    key=key, text=f'After a "{verb}" action, facts of the form "<x> {triple.predicate} <y>" that '
+                                  "held before the action still hold."))
+            if any(t.subject == "action" and t.predicate == "result" for t in after):
+                key = f"{verb}.no_effect"
+                proposals.setdefault(key, RuleProposal(
+                    key=key, text=f'A "{verb}" action that cannot apply changes nothing; the environment replies '
+                                  f'"{m.gold_next.strip()}".'))
+        return list(proposals.values())

@@ -363,3 +363,51 @@ class RetrievalCopy(EpisodicMixin, WorldModelProgram):
 
     def reset(self) -> None:
         self.episodic.clear()
+
+
+@register_world_model("worldevolver-memo")
+class WorldEvolverMemo(WorldEvolver):
+    """WorldEvolver that answers from episodic memory, with no LLM call, when memory is decisive.
+
+    Fires when, among the top-k_ME retrieved transitions, at least ``min_agree`` (default 2)
+    have exactly the query's normalised action, all of those agree on the normalised next
+    observation, and no visible rule ``<verb>.no_effect`` contradicts a memorised reply that
+    is not itself a no-effect reply. The answer is that observation with confidence
+    q = n / (n + 1) (rule of succession over the n agreeing records). Otherwise it calls
+    the world model exactly like ``worldevolver``. Updates are identical.
+    """
+
+    min_agree: ClassVar[int] = 2
+
+    def _predict(self, query: Query) -> Foresight:
+        from worldevolver.text import normalize
+
+        start = time.perf_counter()
+        hits = self.episodic.retrieve(query.action, self.config.k_episodic)
+        ms = (time.perf_counter() - start) * 1000.0
+        action = normalize(query.action)
+        same = [h for h in hits if normalize(h.transition.action) == action]
+        answers = {normalize(h.transition.next_observation) for h in same}
+        if len(same) >= self.min_agree and len(answers) == 1 and not self._contradicted(query, same[0]):
+            n = len(same)
+            q = n / (n + 1)
+            grounding = Grounding(
+                retrieved=[f"{h.transition.provenance.trajectory_id}:{h.transition.provenance.step}" for h in same],
+                retrieved_next=[h.transition.next_observation for h in same], retrieval_ms=ms)
+            import math
+
+            return Foresight(method=self.name, prediction=same[0].transition.next_observation, confidence=q,
+                             mean_logprob=math.log(q), confidence_source="agreement", grounding=grounding,
+                             llm_calls=0, extra={"answered_from_memory": True, "n_agree": n})
+        foresight = super()._predict(query)
+        foresight.extra["answered_from_memory"] = False
+        return foresight
+
+    def _contradicted(self, query: Query, hit: Retrieved) -> bool:
+        verb = (query.action.split() or [""])[0].lower()
+        rule = self.semantic.get(f"{verb}.no_effect")
+        if rule is None or not rule.visible:
+            return False
+        result = [t for t in self.factorizer.factorize(hit.transition.next_observation)
+                  if t.subject == "action" and t.predicate == "result"]
+        return not result

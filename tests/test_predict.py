@@ -1,0 +1,155 @@
+"""The prediction runner: prequential order, resume after a crash, reset control, summaries from the JSONL."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from fake_provider import install_fake_provider
+
+from worldevolver.evals.datasets.word2world import load_word2world
+from worldevolver.evals.predict import PredictConfig, PredictRun
+from worldevolver.evals.records import read_jsonl
+from worldevolver.evals.summary import summarize
+from worldevolver.memory.episodic import EpisodicMemory
+from worldevolver.programs.base import Foresight, Query, UpdateReport, WorldModelProgram
+from worldevolver.programs.world_models import RetrievalCopy
+
+DATA = Path(__file__).parent / "fixtures" / "alfworld_small.json"
+
+
+class Spy(WorldModelProgram):
+    """Records what memory held when each prediction was made."""
+
+    name = "spy"
+    uses_llm = False
+
+    def __init__(self, crash_at: int | None = None):
+        super().__init__()
+        self.seen: list[tuple[str, int]] = []
+        self.memory_at_predict: list[set[tuple[str, int]]] = []
+        self.crash_at = crash_at
+        self.resets = 0
+
+    def _predict(self, query: Query) -> Foresight:
+        if self.crash_at is not None and len(self.seen) == self.crash_at:
+            raise KeyboardInterrupt  # a crash the runner must not swallow
+        self.memory_at_predict.append(set(self.seen))
+        return Foresight(method=self.name, prediction="Nothing happens.", confidence=0.5, mean_logprob=-0.69)
+
+    def update(self, query: Query, foresight: Foresight, next_observation: str) -> UpdateReport:
+        self.seen.append((query.trajectory_id, query.step))
+        return UpdateReport()
+
+    def reset(self) -> None:
+        self.resets += 1
+        self.seen.clear()
+
+
+def config(tmp_path: Path, **kw) -> PredictConfig:
+    return PredictConfig(data=str(DATA), env="alfworld", out=str(tmp_path / "run"), embedder="none",
+                         progress=False, **kw)
+
+
+def test_prequential_no_transition_sees_itself(tmp_path):
+    spy = Spy()
+    PredictRun(config(tmp_path), program=spy).run()
+    n = load_word2world(DATA).n_steps
+    assert len(spy.memory_at_predict) == n
+    for i, memory in enumerate(spy.memory_at_predict):
+        assert spy.seen[i] not in memory
+        assert memory == set(spy.seen[:i])
+
+
+def test_reset_trajectory_clears_memory_each_trajectory(tmp_path):
+    spy = Spy()
+    PredictRun(config(tmp_path, reset="trajectory"), program=spy).run()
+    assert spy.resets == len(load_word2world(DATA).trajectories)
+    for memory in spy.memory_at_predict:
+        assert len({tid for tid, _ in memory}) <= 1
+
+
+def test_order_seed_shuffles_whole_trajectories(tmp_path):
+    spy = Spy()
+    PredictRun(config(tmp_path, order_seed=3), program=spy).run()
+    order = list(dict.fromkeys(tid for tid, _ in spy.seen))
+    assert sorted(order) == sorted(t.id for t in load_word2world(DATA).trajectories)
+    steps_by_traj = {}
+    for tid, step in spy.seen:
+        steps_by_traj.setdefault(tid, []).append(step)
+    assert all(s == sorted(s) for s in steps_by_traj.values())
+
+
+def test_resume_after_crash_loses_and_duplicates_nothing(tmp_path):
+    full = PredictRun(config(tmp_path / "a", method="retrieval-copy")).run()
+    first_traj_len = len(load_word2world(DATA).trajectories[0])
+    cfg = config(tmp_path / "b", method="retrieval-copy")
+    crashing = RetrievalCopy(None)
+    original = crashing._predict
+    calls = {"n": 0}
+
+    def flaky(query):
+        calls["n"] += 1
+        if calls["n"] == first_traj_len + 3:
+            raise KeyboardInterrupt
+        return original(query)
+
+    crashing._predict = flaky
+    with pytest.raises(KeyboardInterrupt):
+        PredictRun(cfg, program=crashing).run()
+    with Path(cfg.out, "transitions.jsonl").open("ab") as handle:
+        handle.write(b'{"index": 99, "trajec')  # a half-written line
+    resumed = PredictRun(cfg).run()
+    records, _ = read_jsonl(Path(cfg.out) / "transitions.jsonl")
+    keys = [(r.trajectory_id, r.step) for r in records]
+    assert len(keys) == len(set(keys)) == full["n"]
+    assert resumed["exact_match"] == full["exact_match"]
+    assert resumed["token_f1_mean"] == full["token_f1_mean"]
+
+
+def test_summary_is_recomputable_from_the_jsonl(tmp_path):
+    summary = PredictRun(config(tmp_path, method="retrieval-copy")).run()
+    records, _ = read_jsonl(Path(tmp_path, "run", "transitions.jsonl"))
+    again = summarize(records, run={k: summary[k] for k in ("config", "method", "model", "env", "preset")})
+    stored = json.loads(Path(tmp_path, "run", "summary.json").read_text())
+    for key in ("n", "exact_match", "token_f1_mean", "token_f1_micro", "per_task_type", "top1_retrieval"):
+        assert again[key] == stored[key]
+    assert 0.0 <= stored["exact_match"] <= 1.0 and stored["n"] == len(records)
+
+
+def test_end_to_end_several_methods_on_scripted_llm(tmp_path):
+    install_fake_provider(reply=lambda messages: " Nothing happens.")
+    results = {}
+    for method in ("zero-shot", "episodic", "worldevolver", "worldevolver-memo"):
+        cfg = config(tmp_path / method, method=method, model="fake/model", cache_mode="live",
+                     cache_dir=str(tmp_path / "cache"), layout="completion")
+        results[method] = PredictRun(cfg).run()
+    n = load_word2world(DATA).n_steps
+    nothing = sum(r["role"] == "assistant" and r["content"] == "Nothing happens."
+                  for t in json.loads(DATA.read_text()) for r in t["messages"])
+    for method, summary in results.items():
+        assert summary["n"] == n
+        assert summary["exact_match"] == pytest.approx(nothing / n), method
+    assert results["zero-shot"]["cost"]["llm_calls_per_transition"] == 1.0
+    assert results["worldevolver-memo"]["cost"]["predict_llm_calls_per_transition"] <= 1.0
+
+
+def test_memory_loaded_from_folder(tmp_path):
+    memory_dir = tmp_path / "mem"
+    memory_dir.mkdir()
+    loaded = load_word2world(DATA)
+    first = loaded.trajectories[0]
+    mem = EpisodicMemory()
+    from worldevolver.memory.episodic import Transition
+
+    for step in first.steps():
+        mem.add(Transition(observation=step.observation, action=step.action, next_observation=step.next_observation))
+    mem.save(memory_dir / "episodic.json")
+    warm = PredictRun(config(tmp_path / "warm", method="retrieval-copy", memory=str(memory_dir),
+                             limit=len(first))).run()
+    cold = PredictRun(config(tmp_path / "cold", method="retrieval-copy", limit=len(first))).run()
+    # Every action of the first trajectory is in the loaded memory; repeated actions with a
+    # different outcome ("go to ottoman 1" twice) are the only misses.
+    assert warm["failures"]["n"] == 0 and cold["failures"]["n"] > 0
+    assert warm["exact_match"] > cold["exact_match"]
