@@ -14,7 +14,12 @@ from collections.abc import Sequence
 from worldevolver import __version__
 
 # Modules that add subcommands; a module that is not importable is skipped with a note.
-SUBCOMMAND_MODULES = ("worldevolver.evals.cli_build", "worldevolver.evals.cli_predict")
+SUBCOMMAND_MODULES = (
+    "worldevolver.evals.cli_build",
+    "worldevolver.evals.cli_predict",
+    "worldevolver.evals.cli_analysis",
+    "worldevolver.evals.cli_plan",
+)
 
 
 def add_lm_options(parser: argparse.ArgumentParser, *, default_model: str | None = None) -> None:

@@ -95,7 +95,8 @@ def record_of(index: int, step: TransitionStep, foresight: Any, report: Any) -> 
         latency_s=foresight.latency_s, update_latency_s=report.latency_s,
         retrieval_ms=foresight.grounding.retrieval_ms, retrieved_next=foresight.grounding.retrieved_next[:1],
         rule_keys=foresight.grounding.rule_keys, mismatch=report.mismatch, critic_ran=report.critic_ran,
-        failed=foresight.failed, failure=foresight.failure, extra=foresight.extra)
+        failed=foresight.failed, failure=foresight.failure, update_failures=report.failures,
+        extra=foresight.extra)
 
 
 def make_embedder(name: str | None) -> Any:

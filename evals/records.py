@@ -42,6 +42,7 @@ class TransitionRecord(BaseModel):
     critic_ran: bool = False
     failed: bool = False
     failure: str | None = None
+    update_failures: list[str] = Field(default_factory=list)
     extra: dict[str, Any] = Field(default_factory=dict)
 
 

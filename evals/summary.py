@@ -88,5 +88,10 @@ def summarize(records: Sequence[TransitionRecord], run: dict[str, Any] | None = 
         "retrieval_ms_per_call": safe_mean(retrieval),
     }
     summary["failures"] = {"n": sum(r.failed for r in records),
-                           "examples": [r.failure for r in records if r.failed][:5]}
+                           "examples": [r.failure for r in records if r.failed][:5],
+                           "update_failures": sum(bool(r.update_failures) for r in records),
+                           "update_examples": [f for r in records for f in r.update_failures][:5]}
+    summary["memory"] = {"critic_runs": sum(r.critic_ran for r in records),
+                         "mismatches": sum(bool(r.mismatch) for r in records),
+                         "steps_with_rules_shown": sum(bool(r.rule_keys) for r in records)}
     return summary

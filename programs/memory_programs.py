@@ -111,12 +111,12 @@ class TripleDiffCritic:
             before, after = self.factorizer.factorize(m.state), self.factorizer.factorize(m.gold_next)
             predicted = self.factorizer.factorize(m.prediction)
             for triple in sorted((before & after) - predicted):
-                predicate = "_".join(triple.predicate.split()) or "state"
+                predicate = "_".join(triple.relation.split()) or "state"
                 key = f"{verb}.{predicate}"
                 proposals.setdefault(key, RuleProposal(
-                    key=key, text=f'After a "{verb}" action, facts of the form "<x> {triple.predicate} <y>" that '
+                    key=key, text=f'After a "{verb}" action, facts of the form "<x> {triple.relation} <y>" that '
                                   "held before the action still hold."))
-            if any(t.subject == "action" and t.predicate == "result" for t in after):
+            if any(t.subject == "action" and t.relation == "result" for t in after):
                 key = f"{verb}.no_effect"
                 proposals.setdefault(key, RuleProposal(
                     key=key, text=f'A "{verb}" action that cannot apply changes nothing; the environment replies '

@@ -409,5 +409,5 @@ class WorldEvolverMemo(WorldEvolver):
         if rule is None or not rule.visible:
             return False
         result = [t for t in self.factorizer.factorize(hit.transition.next_observation)
-                  if t.subject == "action" and t.predicate == "result"]
+                  if t.subject == "action" and t.relation == "result"]
         return not result

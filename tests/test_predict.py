@@ -119,20 +119,45 @@ def test_summary_is_recomputable_from_the_jsonl(tmp_path):
 
 
 def test_end_to_end_several_methods_on_scripted_llm(tmp_path):
-    install_fake_provider(reply=lambda messages: " Nothing happens.")
+    provider = install_fake_provider(reply=lambda messages: " Nothing happens.")
     results = {}
     for method in ("zero-shot", "episodic", "worldevolver", "worldevolver-memo"):
         cfg = config(tmp_path / method, method=method, model="fake/model", cache_mode="live",
                      cache_dir=str(tmp_path / "cache"), layout="completion")
+        if method.startswith("worldevolver"):
+            provider.reply = " You see nothing."  # mismatches on "Nothing happens." steps teach no_effect rules
         results[method] = PredictRun(cfg).run()
     n = load_word2world(DATA).n_steps
     nothing = sum(r["role"] == "assistant" and r["content"] == "Nothing happens."
                   for t in json.loads(DATA.read_text()) for r in t["messages"])
-    for method, summary in results.items():
-        assert summary["n"] == n
-        assert summary["exact_match"] == pytest.approx(nothing / n), method
+    for method in ("zero-shot", "episodic"):
+        assert results[method]["n"] == n
+        assert results[method]["exact_match"] == pytest.approx(nothing / n), method
     assert results["zero-shot"]["cost"]["llm_calls_per_transition"] == 1.0
-    assert results["worldevolver-memo"]["cost"]["predict_llm_calls_per_transition"] <= 1.0
+    for method in ("worldevolver", "worldevolver-memo"):
+        summary = results[method]
+        assert summary["n"] == n and summary["memory"]["critic_runs"] > 0
+        assert summary["memory"]["steps_with_rules_shown"] > 0
+
+
+def test_memo_answers_from_memory_once_memory_is_decisive(tmp_path):
+    install_fake_provider(reply=lambda messages: " You see nothing.")
+    records = json.loads(DATA.read_text())
+    tripled = [{**r, "id": f"{r['id']}-copy{c}"} for c in range(3) for r in records]
+    data = tmp_path / "tripled.json"
+    data.write_text(json.dumps(tripled))
+    results = {}
+    for method in ("worldevolver", "worldevolver-memo"):
+        cfg = PredictConfig(data=str(data), env="alfworld", method=method, model="fake/model", layout="completion",
+                            out=str(tmp_path / method), embedder="none", progress=False)
+        results[method] = PredictRun(cfg).run()
+    memo, plain = results["worldevolver-memo"], results["worldevolver"]
+    assert memo["cost"]["predict_llm_calls_per_transition"] < 1.0  # some answers came from memory
+    assert memo["exact_match"] > plain["exact_match"]
+    fired = [r for r in read_jsonl(tmp_path / "worldevolver-memo" / "transitions.jsonl")[0]
+             if r.extra.get("answered_from_memory")]
+    assert fired and all(r.llm_calls == 0 and r.confidence_source == "agreement" for r in fired)
+    assert all(r.trajectory_id.endswith(("copy1", "copy2")) for r in fired)  # never before 2 agreeing records
 
 
 def test_memory_loaded_from_folder(tmp_path):
