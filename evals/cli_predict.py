@@ -11,7 +11,8 @@ def add_predict_options(parser: argparse.ArgumentParser) -> None:
     """Options shared by ``predict`` and the sweep."""
     from worldevolver.cli import add_lm_options
 
-    parser.add_argument("--data", required=True, help="a Word2World JSON file (e.g. a shipped set, see README)")
+    parser.add_argument("--data", required=True,
+                        help="a Word2World JSON file, or a shipped set: alfworld-small, scienceworld-small")
     parser.add_argument("--env", required=True, choices=("alfworld", "scienceworld"))
     parser.add_argument("--preset", choices=("fast", "paper"), default="fast",
                         help="fast: deterministic g and critic, completion layout on local models; "

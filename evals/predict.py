@@ -37,6 +37,21 @@ from worldevolver.programs.base import Query, WorldModelProgram
 from worldevolver.text import token_f1
 
 
+SHIPPED_SETS = {
+    "alfworld-small": "alfworld_valid_seen_small.json",
+    "scienceworld-small": "scienceworld_dev_small.json",
+}
+
+
+def resolve_data(data: str) -> str:
+    """A data path, or the path of a transition set shipped in the package (``alfworld-small``, …)."""
+    if data in SHIPPED_SETS:
+        from importlib.resources import files
+
+        return str(files("worldevolver.evals") / "data" / SHIPPED_SETS[data])
+    return data
+
+
 class PredictConfig(BaseModel):
     """Settings of one prediction run (also written into its summary)."""
 
@@ -178,7 +193,7 @@ class PredictRun:
     def run(self) -> dict[str, Any]:
         """Run (or resume) to the end and write ``summary.json``; returns the summary."""
         cfg = self.config
-        loaded = load_word2world(cfg.data)
+        loaded = load_word2world(resolve_data(cfg.data))
         if loaded.skipped:
             print(f"skipped {len(loaded.skipped)} malformed record(s) of {cfg.data}: "
                   f"{loaded.skipped[:3]}", file=sys.stderr)

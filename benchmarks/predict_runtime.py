@@ -1,0 +1,56 @@
+"""Wall time per transition of the world-model methods, side by side on the same transitions.
+
+Targets (the prediction issue): ``worldevolver`` (fast preset) ≤ 1.10 × ``zero-shot`` seconds per
+transition on the embedded model (the paper measured 1.41× on an H200), and ``worldevolver-memo``
+faster than ``zero-shot`` while more accurate than both.
+
+Usage: python benchmarks/predict_runtime.py [--env alfworld] [--n 40] [--methods zero-shot,worldevolver,...]
+The last line reads ``ratio_worldevolver_vs_zero_shot=<float> ratio_memo_vs_zero_shot=<float>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _common import shipped_dataset, table  # noqa: E402
+
+from worldevolver.evals.predict import PredictConfig, PredictRun  # noqa: E402
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--env", default="alfworld", choices=("alfworld", "scienceworld"))
+    parser.add_argument("--n", type=int, default=40)
+    parser.add_argument("--model", default="local/gemma-3-270m")
+    parser.add_argument("--preset", default="fast", choices=("fast", "paper"))
+    parser.add_argument("--methods", default="zero-shot,worldevolver,worldevolver-memo,retrieval-copy")
+    parser.add_argument("--data", default=None)
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args()
+    data = args.data or str(shipped_dataset(args.env))
+    out = Path(args.out or tempfile.mkdtemp(prefix="predict_runtime_"))
+    rows, seconds = [], {}
+    for method in args.methods.split(","):
+        cfg = PredictConfig(data=data, env=args.env, method=method, model=args.model, preset=args.preset,
+                            limit=args.n, out=str(out / method), embedder="none", progress=False)
+        s = PredictRun(cfg).run()
+        cost = s["cost"]
+        seconds[method] = cost["seconds_per_transition"]
+        rows.append([method, s["n"], s["exact_match"], s["token_f1_mean"], cost["seconds_per_transition"],
+                     cost["llm_calls_per_transition"], cost["prompt_tokens_per_transition"],
+                     cost["completion_tokens_per_transition"]])
+        print(f"done: {method}", file=sys.stderr)
+    print(f"{args.env}, first {args.n} transitions of {data}, {args.model}, preset {args.preset}")
+    print(table(["method", "n", "EM", "token F1", "s/transition", "LLM calls/tr", "prompt tok/tr", "compl. tok/tr"],
+                rows))
+    base = seconds.get("zero-shot") or float("nan")
+    print(f"ratio_worldevolver_vs_zero_shot={seconds.get('worldevolver', float('nan')) / base:.3f} "
+          f"ratio_memo_vs_zero_shot={seconds.get('worldevolver-memo', float('nan')) / base:.3f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,57 @@
+"""report, sweep, calibrate and memory subcommands on small real runs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from worldevolver.cli import main
+from worldevolver.evals.cli_analysis import sweep_cells
+
+DATA = str(Path(__file__).parent / "fixtures" / "alfworld_small.json")
+COMMON = ["--data", DATA, "--env", "alfworld", "--embedder", "none", "--no-progress"]
+
+
+def test_predict_report_memory_round_trip(tmp_path, capsys):
+    out = tmp_path / "rc"
+    assert main(["predict", "--method", "retrieval-copy", "--out", str(out), *COMMON]) == 0
+    capsys.readouterr()
+    assert main(["report", str(out), "--plots", str(tmp_path / "plots")]) == 0
+    text = capsys.readouterr().out
+    assert "| retrieval-copy / fast | alfworld |" in text and "## Calibration" in text
+    assert (tmp_path / "plots" / "retention.png").stat().st_size > 1000
+    assert (tmp_path / "plots" / "trajectory_em.png").stat().st_size > 1000
+
+    assert main(["memory", "inspect", str(out / "episodic.json"), "--last", "2"]) == 0
+    assert "episodic memory, 23 transition(s)" in capsys.readouterr().out
+    assert main(["memory", "reset", str(out / "episodic.json")]) == 0
+    assert json.loads((out / "episodic.json").read_text())["payload"]["transitions"] == []
+
+
+def test_sweep_varies_only_the_k_a_method_uses():
+    cells = sweep_cells(["episodic", "semantic"], [1, 5], [1, 4], [0, 1])
+    assert ("episodic", 1, 1, 0) in cells and ("episodic", 5, 1, 1) in cells
+    assert not any(m == "episodic" and kms == 4 for m, _, kms, _ in cells)
+    assert not any(m == "semantic" and kme == 5 for m, kme, _, _ in cells)
+    assert len(cells) == 2 * 2 + 2 * 2
+
+
+def test_sweep_writes_one_table(tmp_path, capsys):
+    assert main(["sweep", "--methods", "retrieval-copy", "--k-episodic-grid", "1,3", "--order-seeds", "0,1",
+                 "--out", str(tmp_path), *COMMON]) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["type"] == "sweep" and len(summary["rows"]) == 4
+    assert "| retrieval-copy | 3 | 1 | 2 |" in summary["table"]
+
+
+def test_calibrate_writes_tau_keyed_by_cell(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    lines = [{"index": i, "trajectory_id": "t", "step": i, "action": "a", "prediction": "p", "gold": "g",
+              "exact_match": False, "token_f1": f1, "confidence": q}
+             for i, (q, f1) in enumerate([(0.99, 1.0), (0.95, 0.9), (0.9, 0.2), (0.5, 0.0)])]
+    (run / "transitions.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
+    taus = tmp_path / "taus.json"
+    assert main(["calibrate", str(run), "--env", "alfworld", "--agent", "react", "--target-f1", "0.9",
+                 "--min-retained", "1", "--out", str(taus)]) == 0
+    assert json.loads(taus.read_text())["alfworld/react/local/gemma-3-270m"]["tau"] == 0.95
