@@ -115,14 +115,13 @@ def record_of(index: int, step: TransitionStep, foresight: Any, report: Any) -> 
 
 
 def make_embedder(name: str | None) -> Any:
-    """The embedder for the cosine metric and RAWM-φ (None disables cosine)."""
+    """The embedder for the cosine metric and RAWM-φ (None or ``none`` disables cosine)."""
     if not name or name == "none":
         return None
     from worldevolver.lm.factory import DEFAULT_CACHE_DIR
-    from worldevolver.memory.embeddings import CachedEmbedder, LiteLLMEmbedder, MiniLMEmbedder
+    from worldevolver.memory.embeddings import make_embedder as build
 
-    inner = MiniLMEmbedder() if name == "minilm" else LiteLLMEmbedder(name)
-    return CachedEmbedder(inner, DEFAULT_CACHE_DIR.parent / "embeddings")
+    return build(name, cache_dir=DEFAULT_CACHE_DIR.parent / "embeddings")
 
 
 def build_rawm_library(trajectories: list[Trajectory], embedder: Any) -> Any:

@@ -1,0 +1,391 @@
+"""Semantic memory M_S: mismatch-derived rules ranked by an evidence score.
+
+Paper Sec. 3.2, "Semantic Memory". When a factorized prediction differs from the
+factorized observation (``ẑ ≠ z``) the caller records a :class:`Mismatch`. Mismatches
+accumulate into batches of ``k_ms`` (default 1); each full batch is handed to the
+injected LLM critic, which returns :class:`RuleProposal` items ``(key, text)``.
+
+Merge by key: a new key creates a rule with evidence 1.0. Re-emitting an existing key
+keeps the first text, counts the re-emission and records the batch as extra sources;
+its evidence is reset to 1.0 only if the rule was hidden (``e ≤ 0``). A hidden rule is
+never rendered, so it can only return through a later critic emitting the same key.
+
+Evidence update (the authors' implementation, a per-prompt reading of the paper's
+``±1/|M_S|``): after each prediction, every rule that was *shown* in that prediction's
+prompt gets ``+1/|shown|`` when the factorized prediction equals the factorized
+observation (``ẑ = z``) and ``-1/|shown|`` otherwise; rules not shown are untouched.
+
+Rendering keeps rules with ``e > 0`` ranked by evidence (desc), then recency
+(``updated_step`` desc: the last step a rule was emitted or credited), then key, and adds
+rule lines while they fit the token budget.
+
+Per step the world-model loop calls :meth:`SemanticMemory.render` (keeping the shown
+keys) and, once the real observation arrives, :meth:`SemanticMemory.observe`, which
+credits the shown rules and queues a mismatch when ``g(ô) ≠ g(o)``.
+
+Critic failures (an exception, output that is not a list of valid proposals, or an
+empty list) leave the rules unchanged, consume the batch and are counted.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from worldevolver.memory.store import load_json, save_json, validate_payload
+
+SEMANTIC_FORMAT = "worldevolver.semantic"
+RULES_HEADER = "## Frame Axioms and Persistence Rules"
+MAX_SOURCES = 8
+_KEY_RE = re.compile(r"^[a-z0-9_]+(\.[a-z0-9_]+)*$")
+_KEY_SPACE_RE = re.compile(r"[\s\-]+")
+
+
+class Mismatch(BaseModel):
+    """A prediction that disagreed with the realized observation after factorization."""
+
+    model_config = ConfigDict(frozen=True)
+
+    state: str
+    action: str
+    prediction: str
+    gold_next: str
+
+
+class RuleProposal(BaseModel):
+    """One rule emitted by the critic."""
+
+    key: str
+    text: str
+
+
+Critic = Callable[[str, list[Mismatch]], list[RuleProposal]]
+"""``critic(env_name, mismatches) -> proposals``; the lead's DSPy program."""
+
+
+class Rule(BaseModel):
+    """A persistent heuristic rule with its evidence score and history."""
+
+    key: str
+    text: str
+    evidence: float = 1.0
+    created_step: int = 0
+    updated_step: int = 0
+    n_support: int = 0
+    n_contradict: int = 0
+    n_emitted: int = 1
+    source_mismatches: list[Mismatch] = Field(default_factory=list)
+
+    @property
+    def visible(self) -> bool:
+        """Rules with ``e > 0`` are rendered; others are hidden."""
+        return self.evidence > 0.0
+
+
+class CriticOutcome(BaseModel):
+    """What :meth:`SemanticMemory.add_mismatch` did."""
+
+    ran: bool
+    created: list[str] = Field(default_factory=list)
+    updated: list[str] = Field(default_factory=list)
+    error: str | None = None
+
+    @property
+    def keys(self) -> list[str]:
+        """Keys of every rule the critic produced (new and re-emitted)."""
+        return self.created + self.updated
+
+
+class RenderedRules(BaseModel):
+    """A rendered rule block and the keys it shows (needed for crediting)."""
+
+    text: str
+    keys: list[str]
+
+
+def normalize_key(raw: object) -> str:
+    """Normalise a critic key: lowercase, whitespace/hyphens -> ``_``, dot-separated.
+
+    Raises:
+        ValueError: The key is empty or contains characters outside ``[a-z0-9_.]``.
+    """
+    if not isinstance(raw, str):
+        raise ValueError(f"rule key must be a string, got {type(raw).__name__}")
+    key = _KEY_SPACE_RE.sub("_", raw.strip().lower())
+    key = re.sub(r"\.+", ".", key).strip(".")
+    if not _KEY_RE.match(key):
+        raise ValueError(f"invalid rule key {raw!r}")
+    return key
+
+
+def approx_tokens(text: str) -> int:
+    """Approximate token count: whitespace words × 1.3, rounded up."""
+    return -(-len(text.split()) * 13 // 10)
+
+
+def _coerce_proposals(output: Any) -> list[RuleProposal]:
+    """Validate critic output.
+
+    An empty list is a valid answer (the paper's critic outputs ``[]`` when a batch shows no
+    reusable rule). A non-empty reply none of whose items is a usable rule raises ``ValueError``.
+    """
+    if not isinstance(output, list | tuple):
+        raise ValueError(f"critic returned {type(output).__name__}, expected a list")
+    proposals: list[RuleProposal] = []
+    for item in output:
+        try:
+            if isinstance(item, RuleProposal):
+                prop = item
+            elif isinstance(item, dict):
+                prop = RuleProposal.model_validate(item)
+            elif isinstance(item, list | tuple) and len(item) == 2:
+                prop = RuleProposal(key=item[0], text=item[1])
+            else:
+                continue
+            text = " ".join(prop.text.split())
+            if text:
+                proposals.append(RuleProposal(key=normalize_key(prop.key), text=text))
+        except (ValidationError, ValueError, TypeError, AttributeError):
+            continue
+    if output and not proposals:
+        raise ValueError("critic produced no valid rule")
+    return proposals
+
+
+class _SemanticPayload(BaseModel):
+    env: str
+    k_ms: int
+    clock: int
+    rules: list[Rule]
+    pending: list[Mismatch]
+    n_critic_calls: int
+    n_critic_failures: int
+
+
+class SemanticMemory:
+    """Evidence-scored rule store fed by an injected critic.
+
+    Args:
+        critic: ``critic(env, mismatches) -> list[RuleProposal]``; ``None`` disables revision.
+        env: Environment name passed to the critic.
+        k_ms: Mismatches per critic batch.
+        token_budget: Default token budget of :meth:`render` (``None`` = unlimited).
+        count_tokens: Token counter; defaults to :func:`approx_tokens`.
+    """
+
+    def __init__(
+        self,
+        critic: Critic | None = None,
+        env: str = "",
+        k_ms: int = 1,
+        token_budget: int | None = None,
+        count_tokens: Callable[[str], int] = approx_tokens,
+    ) -> None:
+        if k_ms < 1:
+            raise ValueError("k_ms must be >= 1")
+        self.critic = critic
+        self.env = env
+        self.k_ms = k_ms
+        self.token_budget = token_budget
+        self.count_tokens = count_tokens
+        self.clock = 0
+        self.n_critic_calls = 0
+        self.n_critic_failures = 0
+        self.last_error: str | None = None
+        self._rules: dict[str, Rule] = {}
+        self._pending: list[Mismatch] = []
+
+    def __len__(self) -> int:
+        return len(self._rules)
+
+    @property
+    def rules(self) -> list[Rule]:
+        """All rules (visible and hidden), in creation order (copies)."""
+        return [r.model_copy(deep=True) for r in self._rules.values()]
+
+    @property
+    def pending(self) -> list[Mismatch]:
+        """Mismatches waiting for a full batch."""
+        return list(self._pending)
+
+    def get(self, key: str) -> Rule | None:
+        """A copy of the rule stored under ``key``, if any."""
+        rule = self._rules.get(key)
+        return rule.model_copy(deep=True) if rule else None
+
+    def _tick(self, step: int | None) -> int:
+        now = self.clock if step is None else step
+        self.clock = max(self.clock, now) + 1
+        return now
+
+    def add_mismatch(self, mismatch: Mismatch, step: int | None = None) -> CriticOutcome:
+        """Queue a mismatch; run the critic when ``k_ms`` are pending.
+
+        Args:
+            mismatch: The failure case.
+            step: Caller's step clock (defaults to the memory's internal counter).
+
+        Returns:
+            Whether the critic ran and which rule keys it created or re-emitted.
+        """
+        now = self._tick(step)
+        self._pending.append(mismatch)
+        if len(self._pending) < self.k_ms:
+            return CriticOutcome(ran=False)
+        return self._revise(now)
+
+    def flush(self, step: int | None = None) -> CriticOutcome:
+        """Run the critic on a partial batch (e.g. at the end of a deployment)."""
+        if not self._pending:
+            return CriticOutcome(ran=False)
+        return self._revise(self._tick(step))
+
+    def _revise(self, now: int) -> CriticOutcome:
+        batch, self._pending = self._pending, []
+        self.n_critic_calls += 1
+        if self.critic is None:
+            return self._fail("no critic configured")
+        try:
+            proposals = _coerce_proposals(self.critic(self.env, list(batch)))
+        except Exception as exc:  # noqa: BLE001 - any critic failure must leave memory intact
+            return self._fail(f"{type(exc).__name__}: {exc}")
+        outcome = CriticOutcome(ran=True)
+        for prop in proposals:
+            rule = self._rules.get(prop.key)
+            if rule is None:
+                self._rules[prop.key] = Rule(
+                    key=prop.key, text=prop.text, created_step=now, updated_step=now,
+                    source_mismatches=batch[-MAX_SOURCES:],
+                )
+                if prop.key not in outcome.created:
+                    outcome.created.append(prop.key)
+                continue
+            if prop.key in outcome.created or prop.key in outcome.updated:
+                continue
+            rule.n_emitted += 1
+            rule.updated_step = now
+            if rule.evidence <= 0.0:
+                rule.evidence = 1.0
+            rule.source_mismatches = (rule.source_mismatches + batch)[-MAX_SOURCES:]
+            outcome.updated.append(prop.key)
+        self.last_error = None
+        return outcome
+
+    def _fail(self, error: str) -> CriticOutcome:
+        self.n_critic_failures += 1
+        self.last_error = error
+        return CriticOutcome(ran=True, error=error)
+
+    def credit(self, shown_keys: Sequence[str], matched: bool, step: int | None = None) -> int:
+        """Update the evidence of the rules shown in one prediction's prompt.
+
+        Each shown rule gets ``+1/|shown|`` if ``matched`` (``ẑ = z``) else ``-1/|shown|``.
+        Unknown keys are ignored.
+
+        Returns:
+            The number of rules credited.
+        """
+        keys = list(dict.fromkeys(shown_keys))
+        if not keys:
+            return 0
+        now = self._tick(step)
+        delta = (1.0 if matched else -1.0) / len(keys)
+        n = 0
+        for key in keys:
+            rule = self._rules.get(key)
+            if rule is None:
+                continue
+            rule.evidence += delta
+            rule.updated_step = now
+            if matched:
+                rule.n_support += 1
+            else:
+                rule.n_contradict += 1
+            n += 1
+        return n
+
+    def observe(
+        self,
+        shown_keys: Sequence[str],
+        mismatch: Mismatch,
+        matched: bool,
+        step: int | None = None,
+    ) -> CriticOutcome:
+        """Close one prediction: credit the shown rules, then queue the mismatch if any.
+
+        Args:
+            shown_keys: Keys returned by :meth:`render` for that prediction's prompt.
+            mismatch: The ``(state, action, prediction, gold_next)`` case.
+            matched: ``ẑ = z`` (see ``worldevolver.memory.factorizers.is_mismatch``).
+            step: Caller's step clock.
+        """
+        self.credit(shown_keys, matched, step)
+        if matched:
+            return CriticOutcome(ran=False)
+        return self.add_mismatch(mismatch, step)
+
+    def ranked(self) -> list[Rule]:
+        """Visible rules (``e > 0``) by evidence desc, updated_step desc, key."""
+        visible = [r for r in self._rules.values() if r.visible]
+        return sorted(visible, key=lambda r: (-r.evidence, -r.updated_step, r.key))
+
+    def render(self, token_budget: int | None = None, max_rules: int | None = None) -> RenderedRules:
+        """Render the ``## Frame Axioms and Persistence Rules`` block.
+
+        Rule lines are added in rank order until the next one would exceed the budget
+        (header included). Returns ``text=''`` and no keys when nothing is shown.
+        """
+        budget = self.token_budget if token_budget is None else token_budget
+        used = self.count_tokens(RULES_HEADER)
+        lines: list[str] = []
+        keys: list[str] = []
+        for rule in self.ranked():
+            if max_rules is not None and len(keys) >= max_rules:
+                break
+            line = f"Rule {len(keys) + 1}: {rule.text} (evidence {rule.evidence:.2f})"
+            cost = self.count_tokens(line)
+            if budget is not None and used + cost > budget:
+                break
+            used += cost
+            lines.append(line)
+            keys.append(rule.key)
+        if not lines:
+            return RenderedRules(text="", keys=[])
+        return RenderedRules(text="\n".join([RULES_HEADER, *lines]), keys=keys)
+
+    def clear(self) -> None:
+        """Drop all rules, pending mismatches and counters."""
+        config = (self.critic, self.env, self.k_ms, self.token_budget, self.count_tokens)
+        self.__init__(*config)  # type: ignore[misc]
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write rules, pending batch and counters to indented JSON, atomically."""
+        payload = _SemanticPayload(
+            env=self.env, k_ms=self.k_ms, clock=self.clock, rules=list(self._rules.values()),
+            pending=self._pending, n_critic_calls=self.n_critic_calls,
+            n_critic_failures=self.n_critic_failures,
+        )
+        return save_json(path, SEMANTIC_FORMAT, payload.model_dump(mode="json"))
+
+    @classmethod
+    def load(
+        cls,
+        path: str | os.PathLike[str],
+        critic: Critic | None = None,
+        token_budget: int | None = None,
+        count_tokens: Callable[[str], int] = approx_tokens,
+    ) -> SemanticMemory:
+        """Rebuild a memory from a file written by :meth:`save`; the critic is re-injected."""
+        data = validate_payload(_SemanticPayload, load_json(path, SEMANTIC_FORMAT), path)
+        mem = cls(critic, data.env, data.k_ms, token_budget, count_tokens)
+        mem.clock = data.clock
+        mem.n_critic_calls = data.n_critic_calls
+        mem.n_critic_failures = data.n_critic_failures
+        mem._rules = {r.key: r for r in data.rules}
+        mem._pending = list(data.pending)
+        return mem
