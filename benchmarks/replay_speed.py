@@ -32,8 +32,9 @@ class EchoProvider(CustomLLM):
     def completion(self, model, messages, *args, optional_params=None, **kwargs):
         text = str(messages[-1]["content"]).strip().splitlines()[-1][:200]
         tokens = text.split(" ")
+        usage = {"prompt_tokens": 10, "completion_tokens": len(tokens), "total_tokens": 10 + len(tokens)}
         return litellm.ModelResponse(
-            model=model, usage={"prompt_tokens": 10, "completion_tokens": len(tokens), "total_tokens": 10 + len(tokens)},
+            model=model, usage=usage,
             choices=[{"index": 0, "finish_reason": "stop", "message": {"role": "assistant", "content": " " + text},
                       "logprobs": {"content": [{"token": " " + t, "logprob": -0.1, "top_logprobs": []}
                                                for t in tokens]}}])

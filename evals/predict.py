@@ -36,7 +36,6 @@ from worldevolver.memory.semantic import SemanticMemory
 from worldevolver.programs.base import Query, WorldModelProgram
 from worldevolver.text import token_f1
 
-
 SHIPPED_SETS = {
     "alfworld-small": "alfworld_valid_seen_small.json",
     "scienceworld-small": "scienceworld_dev_small.json",
