@@ -17,6 +17,7 @@ so no transition is lost or duplicated.
 from __future__ import annotations
 
 import json
+import logging
 import random
 import sys
 import time
@@ -191,6 +192,8 @@ class PredictRun:
     def run(self) -> dict[str, Any]:
         """Run (or resume) to the end and write ``summary.json``; returns the summary."""
         cfg = self.config
+        # Base models often hit the token budget; DSPy warns on every such call, which drowns the progress bar.
+        logging.getLogger("dspy.clients.lm").setLevel(logging.ERROR)
         loaded = load_word2world(resolve_data(cfg.data))
         if loaded.skipped:
             print(f"skipped {len(loaded.skipped)} malformed record(s) of {cfg.data}: "
