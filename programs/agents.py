@@ -50,6 +50,7 @@ class Turn(BaseModel):
     observation: str
     rationale: str = ""
     foresight: str | None = Field(None, description="the foresight line shown before the final action, if any")
+    executed: bool = Field(True, description="False for check valid actions and failed steps (nothing executed)")
 
 
 class AgentView(BaseModel):

@@ -80,7 +80,7 @@ def fit_cards(cards: list[tuple[str, str, str]], budget: int) -> list[tuple[str,
     return kept
 
 
-def render_retrieved(cards: list[tuple[str, str, str]], layout: str, header_labels: str = "episodic") -> str:
+def render_retrieved(cards: list[tuple[str, str, str]], layout: str) -> str:
     """The retrieved block in the given layout (``paper``: the figure's cards; else completion cards)."""
     from worldevolver.memory.episodic import render_cards
 
@@ -186,22 +186,33 @@ class SemanticMixin:
         if foresight.failed:
             report.failures.append("prediction failed; semantic memory left unchanged")
             return
+        meters = [getattr(self.factorizer, "fn", None), self.semantic.critic]
+        before = [_usage(m) for m in meters]
         calls_before = _calls_of(self.factorizer)
         matched = self.factorizer.factorize(foresight.prediction) == self.factorizer.factorize(next_observation)
         report.llm_calls += _calls_of(self.factorizer) - calls_before
         report.mismatch = not matched
         self.semantic.credit(foresight.grounding.rule_keys, matched, step=query.step)
-        if matched:
-            return
-        critic_calls = self.semantic.n_critic_calls
-        outcome = self.semantic.add_mismatch(Mismatch(state=query.observation, action=query.action,
-                                                      prediction=foresight.prediction, gold_next=next_observation))
-        report.critic_ran = outcome.ran
-        report.rules_created = list(outcome.created)
-        if outcome.error:
-            report.failures.append(f"critic: {outcome.error}")
-        if self.semantic.n_critic_calls > critic_calls and getattr(self.semantic.critic, "uses_llm", False):
-            report.llm_calls += self.semantic.n_critic_calls - critic_calls
+        if not matched:
+            critic_calls = self.semantic.n_critic_calls
+            outcome = self.semantic.add_mismatch(Mismatch(state=query.observation, action=query.action,
+                                                          prediction=foresight.prediction,
+                                                          gold_next=next_observation))
+            report.critic_ran = outcome.ran
+            report.rules_created = list(outcome.created)
+            if outcome.error:
+                report.failures.append(f"critic: {outcome.error}")
+            if getattr(self.semantic.critic, "uses_llm", False):
+                report.llm_calls += self.semantic.n_critic_calls - critic_calls
+        for meter, (prompt, completion) in zip(meters, before, strict=True):
+            now = _usage(meter)
+            report.prompt_tokens += now[0] - prompt
+            report.completion_tokens += now[1] - completion
+
+
+def _usage(meter: Any) -> tuple[int, int]:
+    """(prompt, completion) tokens an LLM-backed factorizer or critic has used so far."""
+    return int(getattr(meter, "prompt_tokens", 0) or 0), int(getattr(meter, "completion_tokens", 0) or 0)
 
 
 def _calls_of(factorizer: Any) -> int:

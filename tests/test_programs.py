@@ -160,3 +160,26 @@ def test_rawm_excludes_own_transition_and_its_future():
     assert [(p.trajectory_id, p.step) for p in kept] == [("t1", 0), ("t2", 0), ("t2", 1), ("t2", 2)]
     with pytest.raises(ValueError, match="library"):
         RawmPhi(None, WorldModelConfig())
+
+
+def test_paper_preset_counts_factorizer_and_critic_calls(lm):
+    from worldevolver.programs.factory import build_world_model
+
+    def reply(messages):
+        system = messages[0]["content"]
+        if "PRESERVATION RULES" in system:
+            return '[{"key": "open.contents", "text": "Opening does not move contents."}]'
+        if "world-state triples" in system:
+            text = messages[-1]["content"]
+            return '[["fridge 1", "is", "open"]]' if "apple" in text else '[["fridge 1", "is", "empty"]]'
+        return "Prediction: You open the fridge 1. It is empty."
+
+    install_fake_provider(reply=reply)
+    program = build_world_model("worldevolver", lm, env="alfworld", preset="paper")
+    assert program.config.layout == "paper"
+    report = program.update(query(), program(query()), OPEN)
+    assert report.mismatch and report.critic_ran and report.rules_created == ["open.contents"]
+    assert report.llm_calls == 3  # g(prediction), g(gold), the critic
+    assert report.prompt_tokens == 3 * 7 and report.completion_tokens > 0
+    again = program.update(query(1), program(query(1)), OPEN)  # identical texts: factorizations are cached
+    assert again.llm_calls == 1
