@@ -8,7 +8,6 @@ import re
 import shutil
 import subprocess
 import sys
-from collections.abc import Callable
 from dataclasses import dataclass
 
 
@@ -69,17 +68,14 @@ def check_alfworld() -> Check:
         return Check("alfworld", False, f"missing packages: {', '.join(missing)}")
     detail = ", ".join(f"{k} {v}" for k, v in versions.items())
     try:
-        from worldevolver.evals.envs import alfworld_env
-    except ImportError as exc:
-        return Check("alfworld", False, f"{detail}; environment module not importable: {exc}")
-    locate: Callable[[], object] | None = getattr(alfworld_env, "alfworld_data_root", None)
-    if locate is None:
-        return Check("alfworld", True, detail)
-    try:
-        root = locate()
+        from worldevolver.evals.envs.alfworld_data import resolve_games
+
+        games = resolve_games()
+        counts = {split: len(games.task_ids(split)) for split in ("valid_unseen", "valid_seen", "train")}
     except Exception as exc:  # missing or corrupt game data is reported, not raised
         return Check("alfworld", False, f"{detail}; game data: {exc}")
-    return Check("alfworld", True, f"{detail}; games at {root}")
+    shown = ", ".join(f"{k} {v}" for k, v in counts.items())
+    return Check("alfworld", all(counts.values()), f"{detail}; games ({games.source}) at {games.root}: {shown}")
 
 
 def check_local_model() -> Check:
