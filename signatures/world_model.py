@@ -93,41 +93,23 @@ class ZeroShotWorldModel(dspy.Signature):
     next_observation: str = _prediction()
 
 
-class EpisodicWorldModel(dspy.Signature):
+class EpisodicWorldModel(ZeroShotWorldModel):
     __doc__ = _BASE + "\n\n" + _EPISODIC_HINT
 
-    env_name: str = _env_name()
     retrieved: str = _retrieved()
-    task_goal: str = _goal()
-    history: str = _history()
-    observation: str = _observation()
-    action: str = _action()
-    next_observation: str = _prediction()
 
 
-class SemanticWorldModel(dspy.Signature):
+class SemanticWorldModel(ZeroShotWorldModel):
     __doc__ = _BASE + "\n\n" + _SEMANTIC_HINT
 
-    env_name: str = _env_name()
     rules: str = _rules()
-    task_goal: str = _goal()
-    history: str = _history()
-    observation: str = _observation()
-    action: str = _action()
-    next_observation: str = _prediction()
 
 
-class WorldEvolverWorldModel(dspy.Signature):
+class WorldEvolverWorldModel(ZeroShotWorldModel):
     __doc__ = _BASE + "\n\n" + _WE_SEMANTIC_HINT + "\n\n" + _WE_EPISODIC_HINT
 
-    env_name: str = _env_name()
     rules: str = _rules()
     retrieved: str = _retrieved()
-    task_goal: str = _goal()
-    history: str = _history()
-    observation: str = _observation()
-    action: str = _action()
-    next_observation: str = _prediction()
 
 
 class RawmWorldModel(dspy.Signature):
