@@ -1,6 +1,10 @@
-"""Wall time per transition of the world-model methods, side by side on the same transitions.
+"""Wall time per transition of the world-model methods, measured side by side on the same transitions.
 
-Targets (the prediction issue): ``worldevolver`` (fast preset) ≤ 1.10 × ``zero-shot`` seconds per
+The methods are interleaved transition by transition (each method predicts and updates on
+transition i before any method sees transition i+1), so background load on a shared machine
+affects every method alike and the ratios stay fair. Process CPU seconds are reported too.
+
+Targets (the prediction issue): ``worldevolver`` (fast preset) ≤ 1.10 × ``zero-shot`` wall time per
 transition on the embedded model (the paper measured 1.41× on an H200), and ``worldevolver-memo``
 faster than ``zero-shot`` while more accurate than both.
 
@@ -11,14 +15,18 @@ The last line reads ``ratio_worldevolver_vs_zero_shot=<float> ratio_memo_vs_zero
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
-import tempfile
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _common import shipped_dataset, table  # noqa: E402
 
-from worldevolver.evals.predict import PredictConfig, PredictRun  # noqa: E402
+from worldevolver.evals.datasets.word2world import load_word2world  # noqa: E402
+from worldevolver.evals.predict import build_rawm_library, make_embedder, query_of, record_of  # noqa: E402
+from worldevolver.lm import configure_cache, make_lm  # noqa: E402
+from worldevolver.programs.factory import build_world_model  # noqa: E402
 
 
 def main() -> None:
@@ -29,27 +37,42 @@ def main() -> None:
     parser.add_argument("--preset", default="fast", choices=("fast", "paper"))
     parser.add_argument("--methods", default="zero-shot,worldevolver,worldevolver-memo,retrieval-copy")
     parser.add_argument("--data", default=None)
-    parser.add_argument("--out", default=None)
     args = parser.parse_args()
+    logging.getLogger("dspy.clients.lm").setLevel(logging.ERROR)
+    configure_cache("live")
     data = args.data or str(shipped_dataset(args.env))
-    out = Path(args.out or tempfile.mkdtemp(prefix="predict_runtime_"))
-    rows, seconds = [], {}
-    for method in args.methods.split(","):
-        cfg = PredictConfig(data=data, env=args.env, method=method, model=args.model, preset=args.preset,
-                            limit=args.n, out=str(out / method), embedder="none", progress=False)
-        s = PredictRun(cfg).run()
-        cost = s["cost"]
-        seconds[method] = cost["seconds_per_transition"]
-        rows.append([method, s["n"], s["exact_match"], s["token_f1_mean"], cost["seconds_per_transition"],
-                     cost["llm_calls_per_transition"], cost["prompt_tokens_per_transition"],
-                     cost["completion_tokens_per_transition"]])
-        print(f"done: {method}", file=sys.stderr)
-    print(f"{args.env}, first {args.n} transitions of {data}, {args.model}, preset {args.preset}")
-    print(table(["method", "n", "EM", "token F1", "s/transition", "LLM calls/tr", "prompt tok/tr", "compl. tok/tr"],
-                rows))
-    base = seconds.get("zero-shot") or float("nan")
-    print(f"ratio_worldevolver_vs_zero_shot={seconds.get('worldevolver', float('nan')) / base:.3f} "
-          f"ratio_memo_vs_zero_shot={seconds.get('worldevolver-memo', float('nan')) / base:.3f}")
+    loaded = load_word2world(data)
+    lm = make_lm(args.model, max_tokens=160)
+    methods = args.methods.split(",")
+    library = build_rawm_library(loaded.trajectories, make_embedder("minilm")) if "rawm-phi" in methods else None
+    programs = {m: build_world_model(m, lm, env=args.env, preset=args.preset, library=library) for m in methods}
+    wall = dict.fromkeys(methods, 0.0)
+    cpu = dict.fromkeys(methods, 0.0)
+    records = {m: [] for m in methods}
+    steps = list(loaded.steps())[: args.n]
+    for i, step in enumerate(steps):
+        for method, program in programs.items():
+            query = query_of(step)
+            w0, c0 = time.perf_counter(), time.process_time()
+            foresight = program(query)
+            report = program.update(query, foresight, step.next_observation)
+            wall[method] += time.perf_counter() - w0
+            cpu[method] += time.process_time() - c0
+            records[method].append(record_of(i, step, foresight, report))
+        print(f"{i + 1}/{len(steps)}", file=sys.stderr)
+    rows = []
+    for method in methods:
+        rs = records[method]
+        n = len(rs)
+        rows.append([method, n, sum(r.exact_match for r in rs) / n, sum(r.token_f1 for r in rs) / n, wall[method] / n,
+                     cpu[method] / n, sum(r.llm_calls + r.update_llm_calls for r in rs) / n,
+                     sum(r.prompt_tokens for r in rs) / n, sum(r.completion_tokens for r in rs) / n])
+    print(f"{args.env}: first {len(steps)} transitions of {data}, {args.model}, preset {args.preset}, interleaved")
+    print(table(["method", "n", "EM", "token F1", "wall s/tr", "CPU s/tr", "LLM calls/tr", "prompt tok/tr",
+                 "compl. tok/tr"], rows))
+    base = wall.get("zero-shot") or float("nan")
+    print(f"ratio_worldevolver_vs_zero_shot={wall.get('worldevolver', float('nan')) / base:.3f} "
+          f"ratio_memo_vs_zero_shot={wall.get('worldevolver-memo', float('nan')) / base:.3f}")
 
 
 if __name__ == "__main__":
