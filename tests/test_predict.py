@@ -178,3 +178,38 @@ def test_memory_loaded_from_folder(tmp_path):
     # different outcome ("go to ottoman 1" twice) are the only misses.
     assert warm["failures"]["n"] == 0 and cold["failures"]["n"] > 0
     assert warm["exact_match"] > cold["exact_match"]
+
+
+def test_replay_miss_stops_cleanly_and_keeps_what_was_written(tmp_path):
+    install_fake_provider(reply=lambda messages: " Nothing happens.")
+    first = len(load_word2world(DATA).trajectories[0])
+    store = str(tmp_path / "store")
+    recorded = config(tmp_path / "rec", method="zero-shot", model="fake/model", cache_mode="record", cache_dir=store,
+                      layout="completion", limit=first)
+    PredictRun(recorded).run()
+    replay = config(tmp_path / "rep", method="zero-shot", model="fake/model", cache_mode="replay", cache_dir=store,
+                    layout="completion")
+    with pytest.raises(SystemExit, match="replay miss") as info:
+        PredictRun(replay).run()
+    assert "transition(s) kept" in str(info.value)
+    records, _ = read_jsonl(Path(replay.out) / "transitions.jsonl")
+    assert len(records) == first  # the recorded trajectory replayed in full, then the run stopped
+    state = json.loads((Path(replay.out) / "state.json").read_text())
+    assert state["n_records"] == first and state["trajectories_done"] == 1
+
+
+def test_provider_error_on_one_transition_is_recorded_and_the_run_continues(tmp_path):
+    provider = install_fake_provider(reply=lambda messages: " Nothing happens.")
+    calls = {"n": 0}
+
+    def flaky(messages):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            provider.fail_with(ValueError("provider timed out"), times=3)  # the call and any retries
+        return " Nothing happens."
+
+    provider.reply = flaky
+    summary = PredictRun(config(tmp_path, method="zero-shot", model="fake/model", layout="completion",
+                                limit=6)).run()
+    assert summary["n"] == 6 and summary["failures"]["n"] == 1
+    assert "timed out" in summary["failures"]["examples"][0]
