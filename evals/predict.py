@@ -257,6 +257,7 @@ class PredictRun:
             writer.close()
             bar.close()
         start = time.perf_counter()
+        records = records[:total]  # a resumed run whose earlier --limit was larger reports the first N
         summary = summarize(records, run=self.run_info(), embedder=make_embedder(cfg.embedder))
         summary["summary_seconds"] = time.perf_counter() - start
         write_json_atomic(self.out / "summary.json", summary)
