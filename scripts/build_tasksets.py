@@ -15,25 +15,41 @@ import time
 
 from tqdm import tqdm
 
-from worldevolver.evals.datasets.tasksets import PlanningTask, _label, save_taskset, scienceworld_test_ids
+from worldevolver.evals.datasets.tasksets import (
+    PlanningTask,
+    label_tasks,
+    save_taskset,
+    scienceworld_test_ids,
+)
 from worldevolver.evals.envs.expert import replay_expert
 from worldevolver.evals.envs.registry import get_env
 
 
 def build(env_name: str, set_name: str, ids_of) -> list[PlanningTask]:
     """Replay each task's expert plan and label difficulty over the set."""
-    kwargs = {"step_limit": 1000} if env_name == "scienceworld" else {}
+    # ScienceWorld: the longest gold path (inclined-plane-friction-named-surfaces) is 763 steps.
+    kwargs = {"step_limit": 2000} if env_name == "scienceworld" else {}
     with get_env(env_name, **kwargs) as env:
         rows = []
         for tid in tqdm(ids_of(env), desc=set_name):
             rep = replay_expert(env, tid)
             goal = rep.goal if env_name == "scienceworld" else rep.goal or None
-            rows.append({"id": tid, "task_type": rep.task_type, "goal": goal,
-                         "plan_length": rep.plan_length, "expert_won": rep.won})
-    tasks = _label(env_name, rows)
+            rows.append(
+                {
+                    "id": tid,
+                    "task_type": rep.task_type,
+                    "goal": goal,
+                    "plan_length": rep.plan_length,
+                    "expert_won": rep.won,
+                }
+            )
+    tasks = label_tasks(env_name, rows)
     path = save_taskset(set_name, tasks)
     failed = [t.id for t in tasks if not t.expert_won]
-    print(f"{set_name}: {len(tasks) - len(failed)}/{len(tasks)} expert plans won; failed: {failed}; wrote {path}")
+    print(
+        f"{set_name}: {len(tasks) - len(failed)}/{len(tasks)} expert plans won; "
+        f"failed: {failed}; wrote {path}"
+    )
     return tasks
 
 

@@ -54,9 +54,10 @@ def pack(src: Path, out_dir: Path) -> dict:
     archive = out_dir / "alfworld_games.tar.xz"
     out_dir.mkdir(parents=True, exist_ok=True)
     files: dict[str, str] = {}
-    with lzma.open(archive, "wb", preset=9 | lzma.PRESET_EXTREME) as xz, tarfile.open(
-        fileobj=xz, mode="w", format=tarfile.PAX_FORMAT
-    ) as tar:
+    with (
+        lzma.open(archive, "wb", preset=9 | lzma.PRESET_EXTREME) as xz,
+        tarfile.open(fileobj=xz, mode="w", format=tarfile.PAX_FORMAT) as tar,
+    ):
         for rel in rels:
             files[rel] = _add(tar, src, rel)
     manifest = {
@@ -67,7 +68,9 @@ def pack(src: Path, out_dir: Path) -> dict:
         "splits": {split: (len(group) - 1) // len(MEMBERS) for split, group in groups.items()},
         "files": files,
     }
-    (out_dir / "alfworld_games.manifest.json").write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    (out_dir / "alfworld_games.manifest.json").write_text(
+        json.dumps(manifest, indent=1, sort_keys=True) + "\n"
+    )
     return manifest
 
 
@@ -75,11 +78,15 @@ def main() -> None:
     """Command-line entry point."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--src", type=Path, default=Path("/work/shared/data/alfworld"))
-    parser.add_argument("--out-dir", type=Path, default=Path(__file__).resolve().parents[1] / "evals" / "data")
+    parser.add_argument(
+        "--out-dir", type=Path, default=Path(__file__).resolve().parents[1] / "evals" / "data"
+    )
     args = parser.parse_args()
     manifest = pack(args.src, args.out_dir)
-    print(f"wrote {args.out_dir / manifest['archive']}: {manifest['archive_bytes']} bytes, "
-          f"{len(manifest['files'])} files, splits {manifest['splits']}, sha256 {manifest['archive_sha256']}")
+    print(
+        f"wrote {args.out_dir / manifest['archive']}: {manifest['archive_bytes']} bytes, "
+        f"{len(manifest['files'])} files, splits {manifest['splits']}, sha256 {manifest['archive_sha256']}"
+    )
 
 
 if __name__ == "__main__":
