@@ -307,7 +307,9 @@ class ExpertPolicy(Agent):
     current state (ALFWorld with ``expert="planner"``); otherwise follows the initial plan,
     advancing its cursor only when the planned action was taken (a random detour is not undone).
     When the plan is exhausted it takes ``look`` (ALFWorld) / ``look around`` (ScienceWorld).
-    Randomness comes from ``random.Random(seed)``, reseeded at every episode start.
+    Randomness comes from ``random.Random(f"{seed}:{task_id}")``, reseeded at every episode start
+    (so tasks get independent draws and a rerun repeats them). The expert
+    ignores foresight: the second policy call of a step returns the draft unchanged.
     """
 
     uses_llm = False
@@ -323,13 +325,15 @@ class ExpertPolicy(Agent):
         self.cursor = 0
         self.rng = random.Random(seed)
         self.replans = False
+        self._last: AgentDecision | None = None
 
     def begin(self, env: Any, start: Any) -> None:
         self.env = env
-        self.rng = random.Random(self.seed)
+        self.rng = random.Random(f"{self.seed}:{start.task_id}")
         self.plan = list(env.expert_plan())
         self.cursor = 0
         self.replans = getattr(env, "expert", None) == "planner"
+        self._last = None
 
     def _planned(self) -> str | None:
         if self.replans:
@@ -338,6 +342,8 @@ class ExpertPolicy(Agent):
         return self.plan[self.cursor] if self.cursor < len(self.plan) else None
 
     def act(self, view: AgentView, foresight: str | None = None) -> AgentDecision:
+        if foresight is not None and self._last is not None:
+            return self._last.model_copy()
         explore = self.rng.random() < self.p
         planned = self._planned()
         if explore:
@@ -347,4 +353,5 @@ class ExpertPolicy(Agent):
             action = planned or ("look around" if view.env == "scienceworld" else "look")
         if not self.replans and planned is not None and action == planned:
             self.cursor += 1
-        return AgentDecision(action=action, rationale="random admissible action" if explore else "expert plan")
+        self._last = AgentDecision(action=action, rationale="random admissible action" if explore else "expert plan")
+        return self._last.model_copy()

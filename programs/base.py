@@ -36,6 +36,8 @@ class WorldModelConfig(BaseModel):
         history_token_budget: approximate token cap of that history, oldest turns dropped first.
         rules_token_budget: approximate token cap of the rules block.
         retrieved_token_budget: approximate token cap of the retrieved block; lowest-ranked cards dropped first.
+        card_state_words: keep only the first N words of each retrieved card's state (None: the full state,
+            as in the paper). The next observation of a card is never cut.
         max_tokens: completion budget of one prediction.
     """
 
@@ -50,6 +52,7 @@ class WorldModelConfig(BaseModel):
     history_token_budget: int = 600
     rules_token_budget: int = 400
     retrieved_token_budget: int = 1500
+    card_state_words: int | None = Field(None, ge=0)
     max_tokens: int = 160
 
 

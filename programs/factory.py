@@ -36,7 +36,7 @@ def build_world_model(method: str, lm: Any, *, env: str, preset: Preset = "fast"
                       k_episodic: int = 5, k_semantic: int = 1, tau: float | None = None,
                       history_turns: int = 0, episodic: EpisodicMemory | None = None,
                       semantic: SemanticMemory | None = None, library: Any = None,
-                      max_tokens: int = 160) -> WorldModelProgram:
+                      max_tokens: int = 160, card_state_words: int | None = None) -> WorldModelProgram:
     """A configured world-model program.
 
     Args:
@@ -54,7 +54,7 @@ def build_world_model(method: str, lm: Any, *, env: str, preset: Preset = "fast"
     env_name = ENV_NAMES.get(env.lower(), env)
     config = WorldModelConfig(env_name=env_name, k_episodic=k_episodic, k_semantic=k_semantic, tau=tau,
                               layout=layout or default_layout(preset, lm), history_turns=history_turns,
-                              max_tokens=max_tokens)
+                              max_tokens=max_tokens, card_state_words=card_state_words)
     kwargs: dict[str, Any] = {}
     if "episodic" in cls.__init__.__code__.co_varnames:
         kwargs["episodic"] = episodic if episodic is not None else EpisodicMemory()

@@ -14,8 +14,9 @@ Per step t (:func:`planning_step`):
    M_S learns from the executed action's prediction).
 
 Without a world model (setting ``none``) nothing is predicted or shown and each step makes
-one policy call. The special action ``check valid actions`` lists the admissible actions as
-the observation: nothing is executed, nothing predicted, memory is not updated. An agent
+one policy call. The special action ``check valid actions`` lists the admissible actions
+(at most :data:`MAX_VALID_ACTIONS_SHOWN`) as the observation: nothing is executed, nothing
+predicted, memory is not updated. An agent
 failure (unparsable reply) is recorded as a failed step that spends a turn: the
 observation is ``Nothing happens.`` and nothing is executed.
 
@@ -39,8 +40,18 @@ from worldevolver.programs.world_models import PromptedWorldModel
 from worldevolver.signatures.adapters import PaperTemplateAdapter
 from worldevolver.signatures.world_model import ItpForesight
 
-REJECTIONS = ("Nothing happens.", "No known action matches that input.")
+# The two refusals the paper's environments print, plus ScienceWorld's parser refusals.
+REJECTIONS = ("Nothing happens.", "No known action matches that input.", "Unknown action.", "Ambiguous request")
 FAILED_STEP_OBSERVATION = "Nothing happens."
+MAX_VALID_ACTIONS_SHOWN = 200  # ScienceWorld lists >1,000 action-object combinations
+
+
+def valid_actions_observation(env: Any, limit: int = MAX_VALID_ACTIONS_SHOWN) -> str:
+    """The observation of ``check valid actions``: the admissible actions, at most ``limit`` of them."""
+    actions = env.admissible_actions()
+    shown = ", ".join(actions[:limit])
+    more = f" ... ({len(actions) - limit} more)" if len(actions) > limit else ""
+    return f"Valid actions: {shown}{more}"
 
 
 def is_rejection(observation: str) -> bool:
@@ -152,7 +163,7 @@ def planning_step(env: Any, agent: Agent, world_model: WorldModelProgram | None,
     if draft.action.lower() == CHECK_VALID_ACTIONS:
         record.special = True
         record.admissible = True
-        record.next_observation = "Valid actions: " + ", ".join(env.admissible_actions())
+        record.next_observation = valid_actions_observation(env)
         view.turns.append(Turn(action=draft.action, observation=record.next_observation, rationale=draft.rationale,
                                executed=False))
         return _finish(record, start)
@@ -177,6 +188,7 @@ def planning_step(env: Any, agent: Agent, world_model: WorldModelProgram | None,
                 decision = second
             if decision.action != draft.action:
                 record.action_changed = True
+            if record.action_changed and decision.action.lower() != CHECK_VALID_ACTIONS:
                 final_query = query_for(view, decision.action, trajectory_id, step)
                 final_foresight = world_model(final_query)
                 _count_wm(record, final_foresight)
@@ -187,7 +199,7 @@ def planning_step(env: Any, agent: Agent, world_model: WorldModelProgram | None,
     if decision.action.lower() == CHECK_VALID_ACTIONS:
         record.special = True
         record.admissible = True
-        record.next_observation = "Valid actions: " + ", ".join(env.admissible_actions())
+        record.next_observation = valid_actions_observation(env)
     else:
         admissible = env.admissible_actions()
         result = env.step(decision.action)

@@ -67,6 +67,14 @@ def render_history(history: list[tuple[str, str]], turns: int, budget: int) -> s
     return "\n".join(reversed(chosen))
 
 
+def trim_words(text: str, words: int | None) -> str:
+    """The first ``words`` words of ``text`` (with "…" when cut); None keeps it whole."""
+    if words is None:
+        return text
+    parts = text.split()
+    return text if len(parts) <= words else " ".join(parts[:words]) + " …"
+
+
 def fit_cards(cards: list[tuple[str, str, str]], budget: int) -> list[tuple[str, str, str]]:
     """Keep the best-ranked cards (input order) whose total approximate size fits ``budget``."""
     kept: list[tuple[str, str, str]] = []
@@ -154,8 +162,8 @@ class EpisodicMixin:
         start = time.perf_counter()
         hits: list[Retrieved] = self.episodic.retrieve(query.action, self.config.k_episodic)
         ms = (time.perf_counter() - start) * 1000.0
-        cards = fit_cards([(h.transition.observation, h.transition.action, h.transition.next_observation)
-                           for h in hits], self.config.retrieved_token_budget)
+        cards = fit_cards([(trim_words(h.transition.observation, self.config.card_state_words), h.transition.action,
+                            h.transition.next_observation) for h in hits], self.config.retrieved_token_budget)
         kept = hits[: len(cards)]
         grounding = Grounding(
             retrieved=[f"{h.transition.provenance.trajectory_id}:{h.transition.provenance.step}" for h in kept],

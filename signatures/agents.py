@@ -1,0 +1,257 @@
+"""Agent-policy signatures (ReAct, ReflAct) with the paper's prompt texts, and their adapters.
+
+Each class docstring is the paper's agent prompt (Appendix, figures "Prompt Template for
+ReAct/ReflAct Agent (ALFWorld/ScienceWorld)"), word for word; the ReflAct figures say their
+action list "match[es] the ReAct prompt above", so the ReflAct texts repeat that block.
+The ALFWorld prompts keep the paper's ``put {obj} in/on {recep}`` wording; the
+environment layer rewrites it to the engine's ``move X to Y``.
+
+Inputs: ``examples`` (in-context expert demonstrations), ``goal`` and ``trajectory`` (the
+interaction so far, rendered by :func:`worldevolver.programs.agents.render_trajectory`,
+ending with the current observation and, on the second policy call of Algorithm 1, the
+foresight line). Outputs: ``thought`` (ReAct) or ``reflection`` (ReflAct), and ``action``.
+
+Two named layouts:
+
+* :class:`AgentPaperAdapter` (``paper``): system = the prompt text; user = the labelled
+  inputs. Replies are parsed leniently by :func:`parse_agent_reply`.
+* :class:`AgentCompletionAdapter` (``completion``, for base models without a chat
+  template): one plain completion prompt (instruction, examples, goal, trajectory) that
+  ends with ``Action:``; the continuation up to the end of its line is the action and the
+  thought/reflection is left empty. A named alternative, not the paper's layout.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Any
+
+import dspy
+
+# ---- the paper's prompt texts ------------------------------------------------------------------------------------
+
+ALFWORLD_INTRO = (
+    "Your task is to interact with a virtual household simulator to accomplish a specific task. With each "
+    "interaction, you will receive an observation. Your role is to decide on an action based on the observation. "
+    "Please ensure that any objects ({obj}) and receptacles ({recep}) you mention in your response are present in "
+    "the observation provided."
+)
+ALFWORLD_ACTIONS = (
+    "Available actions:\n"
+    "take {obj} from {recep}\nput {obj} in/on {recep}\nopen {recep}\nclose {recep}\ntoggle {obj}/{recep}\n"
+    "clean {obj} using {recep}\ncool {obj} using {recep}\nheat {obj} using {recep}\ninventory\n"
+    "examine {recep}/{obj}\ngo to {recep}"
+)
+ALFWORLD_ONE_LINE = (
+    'Return exactly one line. Do not begin with a newline, blank line, space, markdown, or any text before "{label}:" '
+    'or "Action:".'
+)
+SCIENCEWORLD_INTRO = (
+    "You are an agent in a virtual science school environment, tasked to interact with various elements."
+)
+SCIENCEWORLD_COMMANDS = (
+    "Available commands:\n"
+    "Manipulation: open/close {OBJ}, pick up {OBJ}, put down {OBJ}, move {OBJ} to {OBJ}, pour {OBJ} into {OBJ}, "
+    "dunk {OBJ} into {OBJ}, mix {OBJ}.\n"
+    "Inspection: look around, look at {OBJ}, look in {OBJ}, read {OBJ}.\n"
+    "Device Operations: activate {OBJ}, deactivate {OBJ}, use {OBJ} [on {OBJ}].\n"
+    "Movement: go to {LOC}.\n"
+    "Miscellaneous: eat {OBJ}, flush {OBJ}, focus on {OBJ}, wait [DURATION].\n"
+    "Information: task, inventory.\n"
+    "where {OBJ} is an object, {LOC} a location, and [DURATION] a specified time."
+)
+REACT_TURN = (
+    "For each of your turns, you will be given the observation of the last turn. You should first think about what "
+    "to do, and then output the action for this turn."
+)
+REFLACT_TURN = (
+    "For each of your turns, you should first reflect in one sentence on the agent's state in relation to the task "
+    "goal, and then output the action for this turn."
+)
+REACT_FORMAT = "Response format:\nThought: <your thought>\nAction: <your next action>"
+REFLACT_FORMAT = "Response format:\nReflection: <your reflection>\nAction: <your next action>"
+
+
+def _prompt(*parts: str) -> str:
+    return "\n\n".join(parts)
+
+
+PROMPTS: dict[tuple[str, str], str] = {
+    ("react", "alfworld"): _prompt(ALFWORLD_INTRO, ALFWORLD_ACTIONS, REACT_TURN, REACT_FORMAT,
+                                   ALFWORLD_ONE_LINE.format(label="Thought")),
+    ("reflact", "alfworld"): _prompt(ALFWORLD_INTRO, ALFWORLD_ACTIONS, REFLACT_TURN, REFLACT_FORMAT,
+                                     ALFWORLD_ONE_LINE.format(label="Reflection")),
+    ("react", "scienceworld"): _prompt(SCIENCEWORLD_INTRO, SCIENCEWORLD_COMMANDS, REACT_TURN, REACT_FORMAT),
+    ("reflact", "scienceworld"): _prompt(SCIENCEWORLD_INTRO, SCIENCEWORLD_COMMANDS, REFLACT_TURN, REFLACT_FORMAT),
+}
+
+
+def _examples():
+    return dspy.InputField(title="Here are examples:", desc="expert demonstrations of training tasks")
+
+
+def _goal():
+    return dspy.InputField(title="Your task is to:", desc="the task goal")
+
+
+def _trajectory():
+    return dspy.InputField(title="Interaction so far:", desc="observations, actions and foresight, oldest first")
+
+
+def _action():
+    return dspy.OutputField(title="Action:", desc="the next action, one command")
+
+
+class ReActStep(dspy.Signature):
+    __doc__ = PROMPTS[("react", "alfworld")]
+
+    examples: str = _examples()
+    goal: str = _goal()
+    trajectory: str = _trajectory()
+    thought: str = dspy.OutputField(title="Thought:", desc="what to do next and why")
+    action: str = _action()
+
+
+class ReflActStep(dspy.Signature):
+    __doc__ = PROMPTS[("reflact", "alfworld")]
+
+    examples: str = _examples()
+    goal: str = _goal()
+    trajectory: str = _trajectory()
+    reflection: str = dspy.OutputField(
+        title="Reflection:", desc="one sentence on the agent's state in relation to the task goal")
+    action: str = _action()
+
+
+class ReActStepScienceWorld(ReActStep):
+    __doc__ = PROMPTS[("react", "scienceworld")]
+
+
+class ReflActStepScienceWorld(ReflActStep):
+    __doc__ = PROMPTS[("reflact", "scienceworld")]
+
+
+AGENT_SIGNATURES: dict[tuple[str, str], type[dspy.Signature]] = {
+    ("react", "alfworld"): ReActStep,
+    ("reflact", "alfworld"): ReflActStep,
+    ("react", "scienceworld"): ReActStepScienceWorld,
+    ("reflact", "scienceworld"): ReflActStepScienceWorld,
+}
+
+
+def agent_signature(style: str, env: str) -> type[dspy.Signature]:
+    """The signature of ``style`` (react, reflact) on ``env`` (alfworld, scienceworld)."""
+    key = (style.lower(), env.lower())
+    if key not in AGENT_SIGNATURES:
+        raise KeyError(f"no agent signature for {key}; known: {sorted(AGENT_SIGNATURES)}")
+    return AGENT_SIGNATURES[key]
+
+
+# ---- lenient reply parsing ---------------------------------------------------------------------------------------
+
+_LABEL_RE = re.compile(r"(?im)^[\s>*_#`-]*(thought|reflection|think|action)\s*[*_]*\s*:\s*[*_]*\s*(.*)$")
+_FENCE_RE = re.compile(r"```[a-zA-Z]*")
+_QUOTES = "\"'`“”‘’"
+_TRAIL_RE = re.compile(r"[\s.;:!*_`]+$")
+
+
+def clean_action(text: str) -> str:
+    """One clean command from a raw action string: first line, no markdown, quotes or trailing punctuation."""
+    line = _FENCE_RE.sub("", text or "").strip().splitlines()[0] if (text or "").strip() else ""
+    line = re.sub(r"^[\s>*_#`-]+", "", line)
+    line = re.sub(r"(?i)^action\s*[*_]*\s*:\s*", "", line).strip()
+    line = line.strip(_QUOTES + " *_")
+    line = _TRAIL_RE.sub("", line).strip(_QUOTES + " ")
+    if line.startswith("[") and line.endswith("]"):
+        line = line[1:-1].strip()
+    return re.sub(r"\s+", " ", line)
+
+
+def parse_agent_reply(text: str, rationale: str = "thought") -> dict[str, str]:
+    """Parse ``Thought/Reflection: …`` and ``Action: …`` from a reply, tolerating noise.
+
+    Handles extra text around the labels, markdown (bold labels, fences, bullets), quotes and a
+    missing ``Action:`` label (then the first line that is not a rationale line is the action).
+
+    Returns:
+        ``{rationale: str, "action": str}``; ``action`` is empty when nothing usable was found.
+    """
+    cleaned = _FENCE_RE.sub("", text or "")
+    values: dict[str, str] = {}
+    for match in _LABEL_RE.finditer(cleaned):
+        label = match.group(1).lower()
+        key = "action" if label == "action" else rationale
+        if key not in values:
+            values[key] = match.group(2).strip()
+    if "action" not in values:
+        lines = [ln for ln in cleaned.splitlines() if ln.strip()]
+        rest = [ln for ln in lines if not _LABEL_RE.match(ln)]
+        if rest and (rationale in values or len(lines) == 1):
+            values["action"] = rest[0] if rationale in values else lines[0]
+        elif len(lines) > 1 and rationale not in values:
+            values["action"] = lines[-1]
+    action = clean_action(values.get("action", ""))
+    return {rationale: values.get(rationale, "").strip(), "action": action}
+
+
+def _rationale_field(signature: type[dspy.Signature]) -> str:
+    return next(name for name in signature.output_fields if name != "action")
+
+
+def _labelled(signature: type[dspy.Signature], inputs: dict[str, Any]) -> str:
+    parts = []
+    for name, field in signature.input_fields.items():
+        value = str(inputs.get(name) or "").strip()
+        if value:
+            parts.append(f"{field.title} {value}" if name == "goal" else f"{field.title}\n{value}")
+    return "\n\n".join(parts)
+
+
+class AgentPaperAdapter(dspy.Adapter):
+    """The paper's agent prompt: system = the prompt text, user = examples, goal and trajectory."""
+
+    layout = "paper"
+
+    def format(self, signature: type[dspy.Signature], demos: list[dict[str, Any]],
+               inputs: dict[str, Any]) -> list[dict[str, Any]]:
+        return [{"role": "system", "content": signature.instructions},
+                {"role": "user", "content": _labelled(signature, inputs)}]
+
+    def parse(self, signature: type[dspy.Signature], completion: str) -> dict[str, Any]:
+        """Never raises: an unusable reply gives an empty action (the agent records the failure)."""
+        return {**parse_agent_reply(completion, _rationale_field(signature)), "raw_reply": completion}
+
+
+class AgentCompletionAdapter(AgentPaperAdapter):
+    """A plain completion prompt ending with ``Action:`` (base models)."""
+
+    layout = "completion"
+    stops = ["\n"]
+
+    def __call__(self, lm, lm_kwargs, signature, demos, inputs):
+        return super().__call__(lm, self._call_kwargs(lm_kwargs), signature, demos, inputs)
+
+    async def acall(self, lm, lm_kwargs, signature, demos, inputs):
+        return await super().acall(lm, self._call_kwargs(lm_kwargs), signature, demos, inputs)
+
+    def _call_kwargs(self, lm_kwargs: dict[str, Any]) -> dict[str, Any]:
+        extra = {**(lm_kwargs.get("extra_body") or {}), "prompt_format": "completion"}
+        return {**lm_kwargs, "extra_body": extra, "stop": list(lm_kwargs.get("stop") or self.stops)}
+
+    def format(self, signature: type[dspy.Signature], demos: list[dict[str, Any]],
+               inputs: dict[str, Any]) -> list[dict[str, Any]]:
+        body = _labelled(signature, inputs)
+        return [{"role": "user", "content": f"{signature.instructions}\n\n{body}\nAction:"}]
+
+    def parse(self, signature: type[dspy.Signature], completion: str) -> dict[str, Any]:
+        return {_rationale_field(signature): "", "action": clean_action(completion), "raw_reply": completion}
+
+
+AGENT_ADAPTERS: dict[str, type[dspy.Adapter]] = {"paper": AgentPaperAdapter, "completion": AgentCompletionAdapter}
+
+
+def get_agent_adapter(layout: str) -> dspy.Adapter:
+    """An agent adapter by layout name (``paper`` or ``completion``)."""
+    if layout not in AGENT_ADAPTERS:
+        raise ValueError(f"unknown agent layout {layout!r}; choose one of {', '.join(AGENT_ADAPTERS)}")
+    return AGENT_ADAPTERS[layout]()
