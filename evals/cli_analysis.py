@@ -73,13 +73,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
-def cell_key(env: str, agent: str, model: str) -> str:
-    """The key of a selective-foresight cell in a τ file."""
-    return f"{env}/{agent}/{model}"
-
-
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from worldevolver.evals.metrics import choose_tau
+    from worldevolver.evals.plan import cell_key
     from worldevolver.evals.records import read_jsonl
 
     records, _ = read_jsonl(Path(args.run) / "transitions.jsonl")

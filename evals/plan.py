@@ -119,6 +119,11 @@ def model_family(model: str) -> str:
     return "gpt" if "gpt" in model.lower() else "gemma"
 
 
+def cell_key(env: str, agent: str, model: str) -> str:
+    """The key of a selective-foresight cell (environment, agent, backbone) in a τ file."""
+    return f"{env}|{agent}|{model}"
+
+
 def resolve_tau(config: PlanConfig) -> float | None:
     """τ of this cell: explicit, from the τ file, the paper's table (gated methods) or None (always shown)."""
     if config.foresight == "always":
@@ -129,13 +134,10 @@ def resolve_tau(config: PlanConfig) -> float | None:
         return None
     if config.tau_file:
         table = json.loads(Path(config.tau_file).read_text())
-        for key in (f"{config.env}|{config.agent}|{config.model}", f"{config.env},{config.agent},{config.model}"):
-            if key in table:
-                return float(table[key])
-        nested = table.get(config.env, {}).get(config.agent, {})
-        if isinstance(nested, dict) and config.model in nested:
-            return float(nested[config.model])
-        raise KeyError(f"{config.tau_file} has no τ for cell ({config.env}, {config.agent}, {config.model})")
+        entry = table.get(cell_key(config.env, config.agent, config.model))
+        if entry is None:
+            raise KeyError(f"{config.tau_file} has no τ for cell ({config.env}, {config.agent}, {config.model})")
+        return float(entry["tau"] if isinstance(entry, dict) else entry)
     return PAPER_TAU[model_family(config.model)][(config.env, config.agent)]
 
 
