@@ -336,6 +336,11 @@ def summarize_plan(trials: list[TrialRecord], steps: list[StepRecord], *, config
     p_lo, p_hi = pm.bootstrap_ci(list(pm.task_progress(trials).values()), n_resamples, seed=0)
     strict = config.env == "alfworld"
     return {
+        "type": "plan",
+        "env": config.env,
+        "agent": config.agent,
+        "world_model": config.world_model,
+        "model": config.model,
         "n_tasks": len(pm.by_task(trials)),
         "n_trials": len(trials),
         "n_steps": len(steps),

@@ -81,15 +81,16 @@ def calibration_table(summaries: Sequence[dict[str, Any]]) -> str:
 def planning_table(summaries: Sequence[dict[str, Any]]) -> str:
     """Table 3 style: success best-of-L, Success@1, progress, grounding and overhead."""
     rows = ["| agent | world model | env | tasks | success (best-of-L) | 95% CI | Success@1 | progress | grounding "
-            "| action change | WM calls/step | LLM calls/step |", "|" + "---|" * 12]
+            "| action change | WM invocations/step | WM LLM calls/step | agent LLM calls/step |", "|" + "---|" * 13]
     for s in summaries:
-        ci = s.get("success_rate_ci") or [None, None]
+        ci = s.get("success_rate_ci95") or [None, None]
         over = s.get("overhead", {})
         rows.append(
             f"| {s.get('agent', '')} | {s.get('world_model', '')} | {s.get('env', '')} | {s.get('n_tasks', 0)} "
             f"| {_pct(s.get('success_rate'))} | [{_pct(ci[0])}, {_pct(ci[1])}] | {_pct(s.get('success_at_1'))} "
             f"| {_pct(s.get('progress_rate'))} | {_pct(s.get('grounding'))} | {_pct(s.get('action_change_rate'))} "
-            f"| {_num(over.get('wm_invocations_per_step'))} | {_num(over.get('llm_calls_per_step'))} |")
+            f"| {_num(over.get('wm_invocations_per_step'))} | {_num(over.get('wm_llm_calls_per_step'))} "
+            f"| {_num(over.get('agent_llm_calls_per_step'))} |")
     return "\n".join(rows)
 
 
@@ -136,6 +137,32 @@ def plot_prediction(summaries: Sequence[dict[str, Any]], out_dir: Path) -> list[
     return paths
 
 
+def plot_best_of_l(summaries: Sequence[dict[str, Any]], out_dir: Path) -> Path:
+    """Cumulative best-of-L success for L = 1..L_max, one line per planning run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for s in summaries:
+        curve = s.get("best_of_l_curve") or []
+        values = [c["success_rate"] if isinstance(c, dict) else c for c in curve]
+        if values:
+            ax.plot(range(1, len(values) + 1), [100 * v for v in values], marker="o",
+                    label=f"{s.get('agent')} / {s.get('world_model')} / {s.get('env')}")
+    ax.set_xlabel("L (trials)")
+    ax.set_ylabel("success rate, best-of-L (%)")
+    ax.set_title("Cumulative best-of-L success")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = out_dir / "best_of_l.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def plot_sweep(rows: Sequence[dict[str, Any]], out_dir: Path) -> Path | None:
     """ΔEM against k_ME and k_MS from a sweep table (one line per method)."""
     if not rows:
@@ -173,15 +200,18 @@ def render_report(folders: Sequence[str], plots_dir: str | None = None) -> tuple
     sweeps = [s for s in summaries if s.get("type") == "sweep"]
     parts: list[str] = []
     paths: list[Path] = []
-    out = Path(plots_dir or (summaries[0]["_folder"] if summaries else "."))
+    def out(group: Sequence[dict[str, Any]]) -> Path:
+        return Path(plots_dir or group[0]["_folder"])
+
     if predict:
         parts += ["## World-model prediction", prediction_table(predict), "", "## Calibration",
                   calibration_table(predict)]
-        paths += plot_prediction(predict, out)
+        paths += plot_prediction(predict, out(predict))
     if plan:
         parts += ["", "## Agent planning", planning_table(plan)]
+        paths.append(plot_best_of_l(plan, out(plan)))
     for sweep in sweeps:
         parts += ["", "## Sweep", sweep.get("table", "")]
-        path = plot_sweep(sweep.get("rows", []), out)
+        path = plot_sweep(sweep.get("rows", []), out([sweep]))
         paths += [path] if path else []
     return "\n".join(parts), paths

@@ -59,3 +59,18 @@ def test_calibrate_writes_tau_keyed_by_cell(tmp_path):
 
     config = PlanConfig(env="alfworld", agent="react", world_model="worldevolver", tau_file=str(taus))
     assert resolve_tau(config) == 0.95  # plan --tau-file reads what calibrate wrote
+
+
+def test_report_renders_planning_runs(tmp_path, capsys):
+    run = tmp_path / "plan"
+    run.mkdir()
+    summary = {"type": "plan", "env": "alfworld", "agent": "react", "world_model": "worldevolver", "n_tasks": 2,
+               "success_rate": 0.5, "success_rate_ci95": [0.0, 1.0], "success_at_1": 0.5, "progress_rate": 0.75,
+               "grounding": 0.9, "action_change_rate": 0.1, "best_of_l_curve": [0.5, 0.5],
+               "overhead": {"wm_invocations_per_step": 1.1, "wm_llm_calls_per_step": 1.1,
+                            "agent_llm_calls_per_step": 2.0}}
+    (run / "summary.json").write_text(json.dumps(summary))
+    assert main(["report", str(run)]) == 0
+    text = capsys.readouterr().out
+    assert "| react | worldevolver | alfworld | 2 | 50.00 | [0.00, 100.00] | 50.00 | 75.00 | 90.00 | 10.00 |" in text
+    assert (run / "best_of_l.png").stat().st_size > 1000
