@@ -23,6 +23,8 @@ def add_predict_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--k-semantic", type=int, default=1, help="k_MS, mismatches per critic batch (paper: 1)")
     parser.add_argument("--tau", type=float, default=None, help="selective-foresight threshold (recorded only)")
     parser.add_argument("--history-turns", type=int, default=0, help="h, past turns shown (paper: 0)")
+    parser.add_argument("--card-state-words", type=int, default=None,
+                        help="words kept of each retrieved card's state (default: fast 12, paper whole)")
     parser.add_argument("--order-seed", type=int, default=None, help="shuffle trajectories with this seed")
     parser.add_argument("--reset", choices=("none", "trajectory"), default="none",
                         help="trajectory: clear memories before each trajectory (the reset control)")
@@ -41,7 +43,7 @@ def config_from_args(args: argparse.Namespace, method: str, out: str):
                          preset=args.preset, layout=args.layout, k_episodic=args.k_episodic,
                          k_semantic=args.k_semantic, tau=args.tau, history_turns=args.history_turns,
                          order_seed=args.order_seed, reset=args.reset, limit=args.limit,
-                         max_tokens=args.max_tokens,
+                         max_tokens=args.max_tokens, card_state_words=args.card_state_words,
                          out=out, memory=args.memory, cache_mode=args.cache_mode, cache_dir=args.cache_dir,
                          embedder=args.embedder, progress=not args.no_progress)
 

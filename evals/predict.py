@@ -72,6 +72,7 @@ class PredictConfig(BaseModel):
     reset: Literal["none", "trajectory"] = "none"
     limit: int | None = Field(None, ge=1)
     max_tokens: int = 160
+    card_state_words: int | None = Field(None, description="words kept of each card's state (None: the preset's)")
     out: str = "runs/predict"
     memory: str | None = Field(None, description="folder with episodic.json / semantic.json to start from")
     cache_mode: Literal["live", "record", "replay"] = "live"
@@ -187,7 +188,8 @@ class PredictRun:
             if cfg.method == "rawm-phi" else None
         return build_world_model(cfg.method, lm, env=cfg.env, preset=cfg.preset, layout=cfg.layout,
                                  k_episodic=cfg.k_episodic, k_semantic=cfg.k_semantic, tau=cfg.tau,
-                                 history_turns=cfg.history_turns, library=library, max_tokens=cfg.max_tokens)
+                                 history_turns=cfg.history_turns, library=library, max_tokens=cfg.max_tokens,
+                                 card_state_words="preset" if cfg.card_state_words is None else cfg.card_state_words)
 
     def run(self) -> dict[str, Any]:
         """Run (or resume) to the end and write ``summary.json``; returns the summary."""

@@ -6,8 +6,10 @@ with the paper to ``paper``):
 * ``paper``: the paper's prompt layout (:class:`PaperTemplateAdapter`), the LLM
   factorizer g and the LLM rule critic on the world model's backbone, synchronous updates.
 * ``fast``: the deterministic template parser as g, the deterministic
-  :class:`TripleDiffCritic`, and the completion layout on local base models (the paper
-  layout elsewhere). No LLM call besides the prediction itself.
+  :class:`TripleDiffCritic`, the completion layout on local base models (the paper
+  layout elsewhere), and retrieved cards whose state is cut to its first
+  :data:`FAST_CARD_STATE_WORDS` words (the next observation stays whole). No LLM call
+  besides the prediction itself.
 """
 
 from __future__ import annotations
@@ -23,6 +25,9 @@ from worldevolver.programs.world_models import default_factorizer
 Preset = Literal["paper", "fast"]
 PRESETS: tuple[str, ...] = ("paper", "fast")
 ENV_NAMES = {"alfworld": "ALFWorld", "scienceworld": "ScienceWorld"}
+# Measured on 20 ALFWorld transitions (episodic, completion layout, embedded model, interleaved):
+# full card states 6.19 s, F1 0.629; states cut to 12 words 4.67 s, F1 0.704 (zero-shot 4.01 s).
+FAST_CARD_STATE_WORDS = 12
 
 
 def default_layout(preset: str, lm: Any) -> str:
@@ -36,7 +41,7 @@ def build_world_model(method: str, lm: Any, *, env: str, preset: Preset = "fast"
                       k_episodic: int = 5, k_semantic: int = 1, tau: float | None = None,
                       history_turns: int = 0, episodic: EpisodicMemory | None = None,
                       semantic: SemanticMemory | None = None, library: Any = None,
-                      max_tokens: int = 160, card_state_words: int | None = None) -> WorldModelProgram:
+                      max_tokens: int = 160, card_state_words: int | None | str = "preset") -> WorldModelProgram:
     """A configured world-model program.
 
     Args:
@@ -47,10 +52,14 @@ def build_world_model(method: str, lm: Any, *, env: str, preset: Preset = "fast"
         layout: overrides the preset's prompt layout.
         library: the RAWM-φ library (required by ``rawm-phi``).
         episodic, semantic: memories to share or resume; fresh ones otherwise.
+        card_state_words: words kept of each retrieved card's state; ``"preset"`` picks the preset's
+            value (fast: :data:`FAST_CARD_STATE_WORDS`, paper: the whole state).
     """
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
     cls = world_model_class(method)
+    if card_state_words == "preset":
+        card_state_words = FAST_CARD_STATE_WORDS if preset == "fast" else None
     env_name = ENV_NAMES.get(env.lower(), env)
     config = WorldModelConfig(env_name=env_name, k_episodic=k_episodic, k_semantic=k_semantic, tau=tau,
                               layout=layout or default_layout(preset, lm), history_turns=history_turns,

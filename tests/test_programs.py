@@ -183,3 +183,23 @@ def test_paper_preset_counts_factorizer_and_critic_calls(lm):
     assert report.prompt_tokens == 3 * 7 and report.completion_tokens > 0
     again = program.update(query(1), program(query(1)), OPEN)  # identical texts: factorizations are cached
     assert again.llm_calls == 1
+
+
+def test_fast_preset_cuts_card_states_but_never_next_observations(lm):
+    from worldevolver.programs.factory import FAST_CARD_STATE_WORDS, build_world_model
+    from worldevolver.programs.world_models import trim_words
+
+    assert trim_words("a b c d", 2) == "a b …" and trim_words("a b", 2) == "a b" and trim_words("a b", None) == "a b"
+    provider = install_fake_provider(reply=scripted())
+    long_state = " ".join(f"w{i}" for i in range(40))
+    fast = build_world_model("episodic", lm, env="alfworld", preset="fast", layout="completion")
+    paper = build_world_model("episodic", lm, env="alfworld", preset="paper")
+    assert fast.config.card_state_words == FAST_CARD_STATE_WORDS and paper.config.card_state_words is None
+    for program in (fast, paper):
+        program.episodic.add(Transition(observation=long_state, action="open fridge 1", next_observation=OPEN))
+    fast(query())
+    prompt = provider.last_messages[-1]["content"]
+    assert " ".join(f"w{i}" for i in range(FAST_CARD_STATE_WORDS)) + " …" in prompt and "w39" not in prompt
+    assert f"Next state: {OPEN}" in prompt
+    paper(query())
+    assert "w39" in provider.last_messages[0]["content"]
