@@ -20,7 +20,6 @@ from __future__ import annotations
 import json
 import random
 import time
-from collections.abc import Callable
 from importlib import resources
 from typing import Any, ClassVar
 
@@ -30,6 +29,7 @@ from pydantic import BaseModel, Field
 from worldevolver.lm.calls import usage_of
 from worldevolver.memory.semantic import approx_tokens
 from worldevolver.programs.base import FATAL_ERRORS
+from worldevolver.registry import Registry
 from worldevolver.signatures.agents import agent_signature, get_agent_adapter
 
 CHECK_VALID_ACTIONS = "check valid actions"
@@ -109,36 +109,10 @@ class Agent(dspy.Module):
 
 # ---- registry ----------------------------------------------------------------------------------------------------
 
-_AGENTS: dict[str, type[Agent]] = {}
-
-
-def register_agent(name: str) -> Callable[[type[Agent]], type[Agent]]:
-    """Class decorator registering an agent under ``name``."""
-
-    def decorate(cls: type[Agent]) -> type[Agent]:
-        if name in _AGENTS and _AGENTS[name] is not cls:
-            raise ValueError(f"agent {name!r} is already registered")
-        cls.name = name
-        _AGENTS[name] = cls
-        return cls
-
-    return decorate
-
-
-def list_agents() -> list[str]:
-    """Names of the registered agents."""
-    return sorted(_AGENTS)
-
-
-def agent_class(name: str) -> type[Agent]:
-    """The class registered as ``name``.
-
-    Raises:
-        KeyError: naming the registered agents.
-    """
-    if name not in _AGENTS:
-        raise KeyError(f"unknown agent {name!r}; registered: {', '.join(list_agents())}")
-    return _AGENTS[name]
+AGENTS: Registry[type[Agent]] = Registry("agent")
+register_agent = AGENTS.register
+list_agents = AGENTS.names
+agent_class = AGENTS.get
 
 
 def get_agent(name: str, **kwargs: Any) -> Agent:

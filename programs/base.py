@@ -8,7 +8,6 @@ Memories are injected objects, so a caller can share, reset, save or load them.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from typing import Any, ClassVar, Literal
 
 import dspy
@@ -17,6 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from worldevolver.lm.calls import usage_of
 from worldevolver.lm.confidence import Confidence, field_confidence
 from worldevolver.lm.replay import CorruptCacheError, ReplayMissError
+from worldevolver.registry import Registry
 
 Layout = Literal["paper", "completion", "chat", "json"]
 # Errors that must stop a run instead of being recorded as a failed prediction.
@@ -178,36 +178,13 @@ class WorldModelProgram(dspy.Module):
         """Clear every memory this program owns."""
 
 
-_REGISTRY: dict[str, type[WorldModelProgram]] = {}
+def _load_builtin_world_models() -> None:
+    import worldevolver.programs.oracle  # noqa: F401
+    import worldevolver.programs.planning  # noqa: F401  (itp-i-plan)
+    import worldevolver.programs.world_models  # noqa: F401
 
 
-def register_world_model(name: str) -> Callable[[type[WorldModelProgram]], type[WorldModelProgram]]:
-    """Class decorator registering a world-model program under ``name``."""
-
-    def decorate(cls: type[WorldModelProgram]) -> type[WorldModelProgram]:
-        if name in _REGISTRY and _REGISTRY[name] is not cls:
-            raise ValueError(f"world model {name!r} is already registered")
-        cls.name = name
-        _REGISTRY[name] = cls
-        return cls
-
-    return decorate
-
-
-def list_world_models() -> list[str]:
-    """Names of every registered world-model program."""
-    import worldevolver.programs.world_models  # noqa: F401  (registers the built-ins)
-
-    return sorted(_REGISTRY)
-
-
-def world_model_class(name: str) -> type[WorldModelProgram]:
-    """The class registered under ``name``.
-
-    Raises:
-        KeyError: naming the registered world models.
-    """
-    names = list_world_models()
-    if name not in _REGISTRY:
-        raise KeyError(f"unknown world model {name!r}; registered: {', '.join(names)}")
-    return _REGISTRY[name]
+WORLD_MODELS: Registry[type[WorldModelProgram]] = Registry("world model", _load_builtin_world_models)
+register_world_model = WORLD_MODELS.register
+list_world_models = WORLD_MODELS.names
+world_model_class = WORLD_MODELS.get

@@ -25,8 +25,9 @@ from worldevolver.programs.world_models import default_factorizer
 Preset = Literal["paper", "fast"]
 PRESETS: tuple[str, ...] = ("paper", "fast")
 ENV_NAMES = {"alfworld": "ALFWorld", "scienceworld": "ScienceWorld"}
-# Measured on 20 ALFWorld transitions (episodic, completion layout, embedded model, interleaved):
-# full card states 6.19 s, F1 0.629; states cut to 12 words 4.67 s, F1 0.704 (zero-shot 4.01 s).
+# Measured on the first 23 transitions of alfworld-small (episodic, completion layout, embedded model,
+# interleaved): full card states 7.13 s/transition, EM 3/23, F1 0.596; states cut to 12 words 4.98 s,
+# EM 4/23, F1 0.665 (zero-shot 4.58 s, F1 0.241).
 FAST_CARD_STATE_WORDS = 12
 
 

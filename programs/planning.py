@@ -33,7 +33,6 @@ from typing import Any
 import dspy
 from pydantic import BaseModel, Field
 
-from worldevolver.lm.calls import usage_of
 from worldevolver.programs.agents import CHECK_VALID_ACTIONS, Agent, AgentDecision, AgentView, Turn, render_foresight
 from worldevolver.programs.base import Foresight, Query, UpdateReport, WorldModelProgram, register_world_model
 from worldevolver.programs.world_models import PromptedWorldModel
@@ -262,21 +261,11 @@ class ItpPlanning(PromptedWorldModel):
     """
 
     signature = ItpForesight
+    output_field = "foresight"
 
     def __init__(self, lm: Any = None, config: Any = None, **_: Any):
         super().__init__(lm, config)
         self.adapter = PaperTemplateAdapter()
 
-    def _predict(self, query: Query) -> Foresight:
-        from worldevolver.programs.base import confidence_of
-
-        inputs, grounding = self.build_inputs(query)
-        with dspy.context(lm=self.lm, adapter=self.adapter):
-            pred = self.predictor(**inputs, config={"logprobs": True, "max_tokens": self.config.max_tokens})
-        text = pred.foresight or ""
-        conf = confidence_of(pred, text)
-        prompt_tokens, completion_tokens = usage_of(self.lm)
-        return Foresight(method=self.name, prediction=text, confidence=conf.q, mean_logprob=conf.mean_logprob,
-                         confidence_source=conf.source, grounding=grounding, llm_calls=1,
-                         prompt_tokens=prompt_tokens, completion_tokens=completion_tokens,
-                         extra={"horizon": pred.horizon})
+    def _extra(self, pred: dspy.Prediction) -> dict[str, Any]:
+        return {"horizon": pred.horizon}

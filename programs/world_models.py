@@ -103,6 +103,7 @@ class PromptedWorldModel(WorldModelProgram):
     """A world model that asks an LLM through one signature (subclasses choose it and the grounding)."""
 
     signature: ClassVar[type[dspy.Signature]] = ZeroShotWorldModel
+    output_field: ClassVar[str] = "next_observation"
 
     def __init__(self, lm: Any = None, config: WorldModelConfig | None = None):
         super().__init__(lm, config)
@@ -130,12 +131,16 @@ class PromptedWorldModel(WorldModelProgram):
         inputs, grounding = self.build_inputs(query)
         with dspy.context(lm=self.lm, adapter=self.adapter):
             pred = self.predictor(**inputs, config={"logprobs": True, "max_tokens": self.config.max_tokens})
-        text = pred.next_observation or ""
+        text = getattr(pred, self.output_field) or ""
         conf = confidence_of(pred, text)
         prompt_tokens, completion_tokens = usage_of(self.lm)
         return Foresight(method=self.name, prediction=text, confidence=conf.q, mean_logprob=conf.mean_logprob,
                          confidence_source=conf.source, grounding=grounding, llm_calls=1,
-                         prompt_tokens=prompt_tokens, completion_tokens=completion_tokens)
+                         prompt_tokens=prompt_tokens, completion_tokens=completion_tokens, extra=self._extra(pred))
+
+    def _extra(self, pred: dspy.Prediction) -> dict[str, Any]:
+        """Signature-specific outputs kept with the prediction (none by default)."""
+        return {}
 
 
 @register_world_model("zero-shot")
