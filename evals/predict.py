@@ -109,7 +109,8 @@ def record_of(index: int, step: TransitionStep, foresight: Any, report: Any) -> 
         completion_tokens=foresight.completion_tokens, update_llm_calls=report.llm_calls,
         update_prompt_tokens=report.prompt_tokens, update_completion_tokens=report.completion_tokens,
         latency_s=foresight.latency_s, update_latency_s=report.latency_s,
-        retrieval_ms=foresight.grounding.retrieval_ms, retrieved_next=foresight.grounding.retrieved_next[:1],
+        retrieval_ms=foresight.grounding.retrieval_ms, retrieved=foresight.grounding.retrieved[:1],
+        retrieved_next=foresight.grounding.retrieved_next[:1],
         rule_keys=foresight.grounding.rule_keys, mismatch=report.mismatch, critic_ran=report.critic_ran,
         failed=foresight.failed, failure=foresight.failure, update_failures=report.failures,
         extra=foresight.extra)
@@ -184,8 +185,9 @@ class PredictRun:
         cfg = self.config
         configure_cache(cfg.cache_mode, cfg.cache_dir) if cfg.cache_dir else configure_cache(cfg.cache_mode)
         lm = make_lm(cfg.model, api_base=cfg.api_base, max_tokens=cfg.max_tokens)
-        library = build_rawm_library(trajectories, make_embedder(cfg.embedder or "minilm")) \
-            if cfg.method == "rawm-phi" else None
+        library = None
+        if cfg.method == "rawm-phi":  # RAWM-φ always needs an embedding space, even when cosine is off
+            library = build_rawm_library(trajectories, make_embedder(cfg.embedder) or make_embedder("minilm"))
         return build_world_model(cfg.method, lm, env=cfg.env, preset=cfg.preset, layout=cfg.layout,
                                  k_episodic=cfg.k_episodic, k_semantic=cfg.k_semantic, tau=cfg.tau,
                                  history_turns=cfg.history_turns, library=library, max_tokens=cfg.max_tokens,

@@ -36,6 +36,7 @@ class TransitionRecord(BaseModel):
     latency_s: float = 0.0
     update_latency_s: float = 0.0
     retrieval_ms: float = 0.0
+    retrieved: list[str] = Field(default_factory=list, description="provenance id of the top-1 retrieved transition")
     retrieved_next: list[str] = Field(default_factory=list)
     rule_keys: list[str] = Field(default_factory=list)
     mismatch: bool | None = None

@@ -213,3 +213,16 @@ def test_provider_error_on_one_transition_is_recorded_and_the_run_continues(tmp_
                                 limit=6)).run()
     assert summary["n"] == 6 and summary["failures"]["n"] == 1
     assert "timed out" in summary["failures"]["examples"][0]
+
+
+def test_rawm_phi_end_to_end_never_retrieves_its_own_future(tmp_path):
+    pytest.importorskip("all_minilm_l6_v2")
+    install_fake_provider(reply=lambda messages: " Nothing happens.")
+    cfg = config(tmp_path, method="rawm-phi", model="fake/model", layout="paper")  # embedder "none": cosine off
+    summary = PredictRun(cfg).run()
+    records, _ = read_jsonl(Path(cfg.out) / "transitions.jsonl")
+    assert summary["n"] == len(records) and summary["failures"]["n"] == 0
+    for r in records:
+        assert len(r.retrieved) == 1  # top-1 from the fixed library (the whole evaluation set)
+        trajectory, step = r.retrieved[0].rsplit(":", 1)
+        assert trajectory != r.trajectory_id or int(step) < r.step, r.retrieved
