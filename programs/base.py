@@ -39,6 +39,8 @@ class WorldModelConfig(BaseModel):
         card_state_words: keep only the first N words of each retrieved card's state (None: the full state,
             as in the paper). The next observation of a card is never cut.
         max_tokens: completion budget of one prediction.
+        fallback_samples: when the backend returns no log-probs, q is the agreement (mean token F1) of this
+            many predictions sampled at ``fallback_temperature`` with the greedy one (0 disables: q stays None).
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -54,6 +56,8 @@ class WorldModelConfig(BaseModel):
     retrieved_token_budget: int = 1500
     card_state_words: int | None = Field(None, ge=0)
     max_tokens: int = 160
+    fallback_samples: int = Field(2, ge=0)
+    fallback_temperature: float = 0.7
 
 
 class Query(BaseModel):

@@ -26,7 +26,8 @@ from typing import Any, ClassVar
 
 import dspy
 
-from worldevolver.lm.calls import usage_of
+from worldevolver.lm.calls import usage_of, warn_no_logprobs
+from worldevolver.lm.confidence import agreement_confidence
 from worldevolver.memory.episodic import EpisodicMemory, Provenance, Retrieved, Transition
 from worldevolver.memory.factorizers import Factorizer, factorizer_for
 from worldevolver.memory.semantic import Mismatch, SemanticMemory, approx_tokens
@@ -134,9 +135,27 @@ class PromptedWorldModel(WorldModelProgram):
         text = getattr(pred, self.output_field) or ""
         conf = confidence_of(pred, text)
         prompt_tokens, completion_tokens = usage_of(self.lm)
+        calls = 1
+        if conf.q is None and text.strip() and self.config.fallback_samples > 0:
+            conf, extra_calls, extra_tokens = self._agreement(inputs, text)
+            calls += extra_calls
+            prompt_tokens, completion_tokens = prompt_tokens + extra_tokens[0], completion_tokens + extra_tokens[1]
         return Foresight(method=self.name, prediction=text, confidence=conf.q, mean_logprob=conf.mean_logprob,
-                         confidence_source=conf.source, grounding=grounding, llm_calls=1,
+                         confidence_source=conf.source, grounding=grounding, llm_calls=calls,
                          prompt_tokens=prompt_tokens, completion_tokens=completion_tokens, extra=self._extra(pred))
+
+    def _agreement(self, inputs: dict[str, str], text: str):
+        """Fallback confidence without log-probs: agreement of sampled predictions (announced once)."""
+        warn_no_logprobs(str(getattr(self.lm, "model", "the backend")))
+        samples, prompt, completion = [], 0, 0
+        for i in range(self.config.fallback_samples):
+            with dspy.context(lm=self.lm, adapter=self.adapter):
+                sample = self.predictor(**inputs, config={"temperature": self.config.fallback_temperature,
+                                                          "seed": 1000 + i, "max_tokens": self.config.max_tokens})
+            samples.append(getattr(sample, self.output_field) or "")
+            p, c = usage_of(self.lm)
+            prompt, completion = prompt + p, completion + c
+        return agreement_confidence(text, samples), len(samples), (prompt, completion)
 
     def _extra(self, pred: dspy.Prediction) -> dict[str, Any]:
         """Signature-specific outputs kept with the prediction (none by default)."""

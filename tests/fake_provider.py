@@ -19,6 +19,7 @@ class FakeProvider(CustomLLM):
         self.last_messages: list[dict] = []
         self.failure: Exception | None = None
         self.failures_left = 0
+        self.with_logprobs = True
 
     def fail_with(self, error: Exception, times: int = 100) -> None:
         """Raise ``error`` on the next ``times`` calls (retries included)."""
@@ -37,7 +38,7 @@ class FakeProvider(CustomLLM):
         words = text.split(" ")
         tokens = [w if i == 0 else " " + w for i, w in enumerate(words)]
         choice = {"index": 0, "finish_reason": "stop", "message": {"role": "assistant", "content": text}}
-        if optional_params.get("logprobs"):
+        if optional_params.get("logprobs") and self.with_logprobs:
             choice["logprobs"] = {"content": [{"token": t, "logprob": -0.1 * (i + 1), "top_logprobs": []}
                                               for i, t in enumerate(tokens)]}
         return litellm.ModelResponse(choices=[choice], model=model,

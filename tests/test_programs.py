@@ -203,3 +203,19 @@ def test_fast_preset_cuts_card_states_but_never_next_observations(lm):
     assert f"Next state: {OPEN}" in prompt
     paper(query())
     assert "w39" in provider.last_messages[0]["content"]
+
+
+def test_no_logprobs_falls_back_to_sample_agreement_and_says_so(lm):
+    from worldevolver.lm import calls
+
+    calls._warned_no_logprobs.discard("fake/model")  # the warning is given once per model and process
+    provider = install_fake_provider(reply=scripted())
+    provider.with_logprobs = False
+    program = world_model_class("zero-shot")(lm, WorldModelConfig(fallback_samples=2, tau=0.9))
+    with pytest.warns(RuntimeWarning, match="no token log-probs"):
+        foresight = program(query())
+    assert foresight.confidence_source == "agreement"
+    assert foresight.confidence == pytest.approx(1.0)  # the scripted samples agree with the greedy reply
+    assert foresight.llm_calls == 3 and provider.calls == 3 and foresight.visible
+    silent = world_model_class("zero-shot")(lm, WorldModelConfig(fallback_samples=0, tau=0.9))(query())
+    assert silent.confidence is None and not silent.visible  # never a silent 1.0
