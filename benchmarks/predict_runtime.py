@@ -3,6 +3,9 @@
 The methods are interleaved transition by transition (each method predicts and updates on
 transition i before any method sees transition i+1), so background load on a shared machine
 affects every method alike and the ratios stay fair. Process CPU seconds are reported too.
+On the embedded model each method gets its own llama.cpp context, so a method's prompt cache
+holds only its own previous prompt, exactly as in a separate run (two methods with identical
+prompts would otherwise share the KV cache and look faster than they are).
 
 Targets (the prediction issue): ``worldevolver`` (fast preset) ≤ 1.10 × ``zero-shot`` wall time per
 transition on the embedded model (the paper measured 1.41× on an H200), and ``worldevolver-memo``
@@ -26,6 +29,8 @@ from _common import shipped_dataset, table  # noqa: E402
 from worldevolver.evals.datasets.word2world import load_word2world  # noqa: E402
 from worldevolver.evals.predict import build_rawm_library, make_embedder, query_of, record_of  # noqa: E402
 from worldevolver.lm import configure_cache, make_lm  # noqa: E402
+from worldevolver.lm import local as local_lm  # noqa: E402
+from worldevolver.lm.local import LocalEngine  # noqa: E402
 from worldevolver.programs.factory import build_world_model  # noqa: E402
 
 
@@ -50,8 +55,11 @@ def main() -> None:
     cpu = dict.fromkeys(methods, 0.0)
     records = {m: [] for m in methods}
     steps = list(loaded.steps())[: args.n]
+    contexts = {m: LocalEngine(args.model.split("/", 1)[1]) for m in methods} if args.model.startswith("local/") else {}
     for i, step in enumerate(steps):
         for method, program in programs.items():
+            if contexts:
+                local_lm._ENGINES[args.model.split("/", 1)[1]] = contexts[method]
             query = query_of(step)
             w0, c0 = time.perf_counter(), time.process_time()
             foresight = program(query)
