@@ -52,3 +52,16 @@ def test_console_script_doctor_runs():
     assert out.returncode in (0, 1)
     if out.returncode == 1:
         assert "FAIL" in out.stdout
+
+
+def test_bad_input_is_a_clear_error_not_a_traceback(tmp_path, capsys):
+    assert main(["report", str(tmp_path / "missing")]) == 2
+    assert "error: no summary.json in" in capsys.readouterr().err
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    assert main(["predict", "--data", str(bad), "--env", "alfworld", "--method", "retrieval-copy",
+                 "--out", str(tmp_path / "run"), "--embedder", "none", "--no-progress"]) == 2
+    assert "error:" in capsys.readouterr().err
+    assert main(["predict", "--data", "alfworld-small", "--env", "alfworld", "--method", "no-such-method",
+                 "--out", str(tmp_path / "run2"), "--embedder", "none", "--no-progress"]) == 2
+    assert "unknown world model 'no-such-method'; registered:" in capsys.readouterr().err
