@@ -20,3 +20,13 @@ def _reset_dspy(tmp_path, monkeypatch):
     with dspy.context(lm=None, adapter=None):
         yield
     dspy.cache = saved_cache
+
+
+@pytest.fixture(scope="module")
+def packaged_alfworld(tmp_path_factory):
+    """A private cache root and no ALFWORLD_DATA, so the packaged ALFWorld archive is used."""
+    with pytest.MonkeyPatch.context() as mp:
+        root = tmp_path_factory.mktemp("wecache")
+        mp.setenv("WORLDEVOLVER_CACHE", str(root))
+        mp.delenv("ALFWORLD_DATA", raising=False)
+        yield root

@@ -16,11 +16,9 @@ from worldevolver.evals.datasets.word2world import dump_word2world, load_word2wo
 
 
 @pytest.fixture(scope="module", autouse=True)
-def _packaged_alfworld(tmp_path_factory):
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("WORLDEVOLVER_CACHE", str(tmp_path_factory.mktemp("wecache")))
-        mp.delenv("ALFWORLD_DATA", raising=False)
-        yield
+def _packaged_alfworld(packaged_alfworld):
+    """Every test of this module uses the packaged ALFWorld archive."""
+    return packaged_alfworld
 
 
 def _replay_matches(env, trajectory) -> None:

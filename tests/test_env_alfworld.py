@@ -20,13 +20,9 @@ from worldevolver.evals.envs.registry import get_env
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
+def cache(packaged_alfworld):
     """A private cache root and no ALFWORLD_DATA: the packaged archive is used."""
-    with pytest.MonkeyPatch.context() as mp:
-        root = tmp_path_factory.mktemp("wecache")
-        mp.setenv("WORLDEVOLVER_CACHE", str(root))
-        mp.delenv("ALFWORLD_DATA", raising=False)
-        yield root
+    return packaged_alfworld
 
 
 @pytest.fixture(scope="module")
