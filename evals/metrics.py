@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from worldevolver.text import f1_from_counts, normalize, overlap_counts, strip_prediction_prefix, token_f1
+from worldevolver.text import f1_from_counts, normalize, overlap_counts, strip_prediction_prefix
 
 RETENTION_FRACTIONS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
 
@@ -118,11 +118,6 @@ def choose_tau(confidences: Sequence[float | None], f1s: Sequence[float], target
         if n >= min_retained and running / n >= target_f1 - 1e-12 and (n == len(pairs) or pairs[n][0] < c):
             best = c
     return best
-
-
-def f1(prediction: str, gold: str) -> float:
-    """Token F1 of one pair (re-exported for callers of this module)."""
-    return token_f1(prediction, gold)
 
 
 def safe_mean(values: Iterable[float]) -> float | None:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -105,8 +104,3 @@ def write_json_atomic(path: str | Path, payload: Any) -> Path:
     tmp.write_text(json.dumps(payload, indent=2, ensure_ascii=False, default=str) + "\n")
     os.replace(tmp, p)
     return p
-
-
-def iter_records(path: str | Path) -> Iterator[TransitionRecord]:
-    """Iterate the valid records of a transitions file."""
-    yield from read_jsonl(path)[0]

@@ -13,7 +13,6 @@ from typing import Any, ClassVar, Literal
 import dspy
 from pydantic import BaseModel, ConfigDict, Field
 
-from worldevolver.lm.calls import usage_of
 from worldevolver.lm.confidence import Confidence, field_confidence
 from worldevolver.lm.replay import CorruptCacheError, ReplayMissError
 from worldevolver.registry import Registry
@@ -111,22 +110,6 @@ class UpdateReport(BaseModel):
     critic_ran: bool = False
     rules_created: list[str] = Field(default_factory=list)
     failures: list[str] = Field(default_factory=list)
-
-
-class CallMeter:
-    """Counts LLM calls and tokens made through one LM while a block runs."""
-
-    def __init__(self, lm: Any):
-        self.lm = lm
-        self.calls = 0
-        self.prompt_tokens = 0
-        self.completion_tokens = 0
-
-    def after_call(self) -> None:
-        prompt, completion = usage_of(self.lm)
-        self.calls += 1
-        self.prompt_tokens += prompt
-        self.completion_tokens += completion
 
 
 def confidence_of(prediction: dspy.Prediction, value: str) -> Confidence:

@@ -260,13 +260,12 @@ class LocalEngine:
             if seed is not None:
                 llm.set_seed(seed)
             grammar = self._grammar(_schema_from_response_format(response_format))
-            if grammar is not None:
-                grammar.reset() if hasattr(grammar, "reset") else None
             stops = list(stop or [])
             n_vocab = llm.n_vocab()
             ids: list[int] = []
             logprobs: list[float] = []
-            text_bytes = b""
+            token_texts: list[str] = []  # per-token strings whose concatenation is the decoded text (UTF-8 safe)
+            text = ""
             finish = "length"
             gen = llm.generate(prompt_ids, temp=max(temperature, 0.0), top_p=top_p, top_k=0 if temperature else 1,
                                min_p=0.0, repeat_penalty=1.0, grammar=grammar, reset=True)
@@ -278,22 +277,19 @@ class LocalEngine:
                     finish = "stop"
                     break
                 ids.append(token)
-                text_bytes = llm.detokenize(ids)
-                text = text_bytes.decode("utf-8", errors="ignore")
+                decoded = llm.detokenize(ids).decode("utf-8", errors="ignore")
+                token_texts.append(decoded[len(text):])
+                text = decoded
                 if stops and any(s in text for s in stops):
                     finish = "stop"
                     break
                 if len(ids) >= max_tokens:
                     break
             gen.close()
-            token_texts = _token_texts(llm, ids)
-            text = "".join(token_texts)
             if stops:
                 cut = min((text.find(s) for s in stops if s in text), default=-1)
                 if cut >= 0:
                     text, token_texts, logprobs = _truncate(token_texts, logprobs, cut)
-            if grammar is not None and hasattr(grammar, "reset"):
-                grammar.reset()
             return Generation(text=text, tokens=token_texts, logprobs=logprobs[: len(token_texts)],
                               prompt_tokens=len(prompt_ids), cached_prompt_tokens=cached, finish_reason=finish,
                               seconds=time.perf_counter() - start)
@@ -312,17 +308,6 @@ def _log_softmax_at(logits: np.ndarray, index: int) -> float:
     values = logits.astype(np.float64)
     peak = float(values.max())
     return float(values[index] - peak - math.log(float(np.exp(values - peak).sum())))
-
-
-def _token_texts(llm, ids: list[int]) -> list[str]:
-    """Per-token strings whose concatenation equals the decoded text (UTF-8 safe)."""
-    texts: list[str] = []
-    previous = ""
-    for i in range(1, len(ids) + 1):
-        decoded = llm.detokenize(ids[:i]).decode("utf-8", errors="ignore")
-        texts.append(decoded[len(previous):])
-        previous = decoded
-    return texts
 
 
 def _truncate(token_texts: list[str], logprobs: list[float], cut: int) -> tuple[str, list[str], list[float]]:
