@@ -1,7 +1,8 @@
 """Text normalisation and tokenisation shared by metrics, memory and confidence.
 
 Tokens are lowercase alphanumeric runs (``[a-z0-9]+`` after lowercasing), the
-tokenisation of the paper's action-Jaccard retrieval and of token F1.
+tokenisation of the paper's action-Jaccard retrieval and of token F1. Prompt budgets use
+:func:`approx_tokens`, a deterministic approximation of an LLM token count.
 """
 
 from __future__ import annotations
@@ -49,3 +50,8 @@ def f1_from_counts(overlap: int, n_pred: int, n_ref: int) -> float:
 def token_f1(prediction: str, reference: str) -> float:
     """Token F1 of one prediction against one reference."""
     return f1_from_counts(*overlap_counts(prediction, reference))
+
+
+def approx_tokens(text: str) -> int:
+    """Approximate token count: whitespace words × 1.3, rounded up."""
+    return -(-len(text.split()) * 13 // 10)

@@ -80,25 +80,7 @@ class Retrieved:
     index: int
 
 
-class CardLabels(BaseModel):
-    """Field labels of a rendered transition card."""
-
-    model_config = ConfigDict(frozen=True)
-
-    state: str = "State"
-    action: str = "Action"
-    observation: str = "Observation"
-
-
-PAPER_LABELS = CardLabels()
-COMPLETION_LABELS = CardLabels(state="Current state", action="Action", observation="Next state")
-
-
-def render_cards(
-    cards: Iterable[tuple[str, str, str]],
-    labels: CardLabels = PAPER_LABELS,
-    header: str = RETRIEVED_HEADER,
-) -> str:
+def render_cards(cards: Iterable[tuple[str, str, str]], header: str = RETRIEVED_HEADER) -> str:
     """Render ``(state, action, observation)`` triples as the paper's retrieval block.
 
     Returns an empty string when there are no cards, so callers can omit the section.
@@ -107,9 +89,9 @@ def render_cards(
     for i, (state, action, obs) in enumerate(cards, start=1):
         lines += [
             f"Transition {i}:",
-            f"  {labels.state}: {state}",
-            f"  {labels.action}: {action}",
-            f"  {labels.observation}: {obs}",
+            f"  State: {state}",
+            f"  Action: {action}",
+            f"  Observation: {obs}",
         ]
     return "\n".join([header, *lines]) if lines else ""
 
@@ -151,7 +133,6 @@ class EpisodicMemory:
     """Append-only transition store with inverted-index Jaccard retrieval.
 
     Args:
-        labels: Default card labels for :meth:`render`.
         bitmap_min_df: Tokens in more than this many groups also get a membership
             bitmap over groups, so they can be checked per candidate instead of
             having their (long) postings scanned.
@@ -159,9 +140,7 @@ class EpisodicMemory:
             total, they are all counted in one pass instead of prefix filtering.
     """
 
-    def __init__(self, labels: CardLabels = PAPER_LABELS, bitmap_min_df: int = 64,
-                 full_scan_max: int = 8192) -> None:
-        self.labels = labels
+    def __init__(self, bitmap_min_df: int = 64, full_scan_max: int = 8192) -> None:
         self.bitmap_min_df = bitmap_min_df
         self.full_scan_max = full_scan_max
         self._records: list[Transition] = []
@@ -232,7 +211,7 @@ class EpisodicMemory:
 
     def clear(self) -> None:
         """Remove every record and index entry."""
-        self.__init__(self.labels, self.bitmap_min_df, self.full_scan_max)  # type: ignore[misc]
+        self.__init__(self.bitmap_min_df, self.full_scan_max)  # type: ignore[misc]
 
     def retrieve(self, action: str, k: int = 5) -> list[Retrieved]:
         """Top-``k`` transitions by action-token Jaccard (see module docstring for order)."""
@@ -315,27 +294,15 @@ class EpisodicMemory:
         merged.sort(reverse=True)
         return [Retrieved(recs[idx], sc, idx) for sc, idx in merged[:k]]
 
-    def top1_next_observation(self, action: str) -> str | None:
-        """Next observation of the best-matching past transition (retrieval-copy baseline)."""
-        hits = self.retrieve(action, k=1)
-        return hits[0].transition.next_observation if hits else None
-
-    def render(self, results: Iterable[Retrieved], labels: CardLabels | None = None) -> str:
-        """Render hits as the ``## Retrieved similar past transitions`` block ('' if none)."""
-        return render_cards(
-            ((r.transition.observation, r.transition.action, r.transition.next_observation) for r in results),
-            labels or self.labels,
-        )
-
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write all transitions to an indented JSON file, atomically."""
         payload = _EpisodicPayload(transitions=self._records).model_dump(mode="json")
         return save_json(path, EPISODIC_FORMAT, payload)
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str], labels: CardLabels = PAPER_LABELS) -> EpisodicMemory:
+    def load(cls, path: str | os.PathLike[str]) -> EpisodicMemory:
         """Rebuild a memory (and its index) from a file written by :meth:`save`."""
         data = validate_payload(_EpisodicPayload, load_json(path, EPISODIC_FORMAT), path)
-        mem = cls(labels)
+        mem = cls()
         mem.extend(data.transitions)
         return mem

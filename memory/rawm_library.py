@@ -3,8 +3,8 @@
 The baseline of the paper's Table 2 (RAWM-φ): every transition of the deployment
 corpus is embedded once under a "(state, action)" key text; a live query
 ``(s_t, a_t)`` is embedded the same way and the top-``k`` transitions by cosine are
-rendered as ``State / Action / Observation`` cards under
-``## Retrieved similar past transitions``.
+returned (the world model renders them as ``State / Action / Observation`` cards, see
+:func:`worldevolver.memory.episodic.render_cards`).
 
 Ranking: higher cosine first, ties broken by lower library index (stable sort).
 The ``exclude`` hook lets the caller drop records, e.g. the query's own transition and
@@ -21,7 +21,7 @@ import numpy as np
 from pydantic import BaseModel
 
 from worldevolver.memory.embeddings import Embedder
-from worldevolver.memory.episodic import PAPER_LABELS, CardLabels, Retrieved, Transition, render_cards
+from worldevolver.memory.episodic import Retrieved, Transition
 from worldevolver.memory.store import load_json, save_json, validate_payload
 
 RAWM_FORMAT = "worldevolver.rawm_library"
@@ -54,17 +54,14 @@ class RAWMLibrary:
         transitions: The corpus, in a fixed order (a record's id is its index).
         embedder: Embeds key texts (rows must be L2-normalised).
         key_fn: ``(state, action) -> text`` used for records and queries alike.
-        labels: Card labels for :meth:`render`.
         batch_size: Texts per embedding call when building.
     """
 
     def __init__(self, transitions: Sequence[Transition], embedder: Embedder,
-                 key_fn: Callable[[str, str], str] = default_key, labels: CardLabels = PAPER_LABELS,
-                 batch_size: int = 256) -> None:
+                 key_fn: Callable[[str, str], str] = default_key, batch_size: int = 256) -> None:
         self.transitions = list(transitions)
         self.embedder = embedder
         self.key_fn = key_fn
-        self.labels = labels
         keys = [key_fn(t.observation, t.action) for t in self.transitions]
         chunks = [embedder.embed(keys[s : s + batch_size]) for s in range(0, len(keys), batch_size)]
         self.matrix = np.vstack(chunks).astype(np.float32) if chunks else np.zeros((0, 0), np.float32)
@@ -104,13 +101,6 @@ class RAWMLibrary:
             if len(out) == k:
                 break
         return out
-
-    def render(self, results: Sequence[Retrieved], labels: CardLabels | None = None) -> str:
-        """``## Retrieved similar past transitions`` block of State/Action/Observation cards."""
-        return render_cards(
-            ((r.transition.observation, r.transition.action, r.transition.next_observation) for r in results),
-            labels or self.labels,
-        )
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the corpus (not the vectors) as indented JSON, atomically."""

@@ -19,12 +19,14 @@ Rendering keeps rules with ``e > 0`` ranked by evidence (desc), then recency
 (``updated_step`` desc: the last step a rule was emitted or credited), then key, and adds
 rule lines while they fit the token budget.
 
-Per step the world-model loop calls :meth:`SemanticMemory.render` (keeping the shown
-keys) and, once the real observation arrives, :meth:`SemanticMemory.observe`, which
-credits the shown rules and queues a mismatch when ``g(ô) ≠ g(o)``.
+Per step the world model renders the rules into its prompt with
+:meth:`SemanticMemory.render` (keeping the shown keys) and, once the real observation
+arrives, credits the shown rules with :meth:`SemanticMemory.credit` and, when
+``g(ô) ≠ g(o)``, queues the case with :meth:`SemanticMemory.add_mismatch`.
 
-Critic failures (an exception, output that is not a list of valid proposals, or an
-empty list) leave the rules unchanged, consume the batch and are counted.
+Critic failures (an exception, or a non-empty reply none of whose proposals has a valid
+key and a non-empty text) leave the rules unchanged, consume the batch and are counted.
+An empty reply is the critic's "no reusable rule" answer, not a failure.
 """
 
 from __future__ import annotations
@@ -33,11 +35,11 @@ import os
 import re
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
 from worldevolver.memory.store import load_json, save_json, validate_payload
+from worldevolver.text import approx_tokens
 
 SEMANTIC_FORMAT = "worldevolver.semantic"
 RULES_HEADER = "## Frame Axioms and Persistence Rules"
@@ -65,7 +67,7 @@ class RuleProposal(BaseModel):
 
 
 Critic = Callable[[str, list[Mismatch]], list[RuleProposal]]
-"""``critic(env_name, mismatches) -> proposals``; the lead's DSPy program."""
+"""``critic(env_name, mismatches) -> proposals`` (an LLM program or a deterministic critic)."""
 
 
 class Rule(BaseModel):
@@ -95,11 +97,6 @@ class CriticOutcome(BaseModel):
     updated: list[str] = Field(default_factory=list)
     error: str | None = None
 
-    @property
-    def keys(self) -> list[str]:
-        """Keys of every rule the critic produced (new and re-emitted)."""
-        return self.created + self.updated
-
 
 class RenderedRules(BaseModel):
     """A rendered rule block and the keys it shows (needed for crediting)."""
@@ -123,38 +120,27 @@ def normalize_key(raw: object) -> str:
     return key
 
 
-def approx_tokens(text: str) -> int:
-    """Approximate token count: whitespace words × 1.3, rounded up."""
-    return -(-len(text.split()) * 13 // 10)
+def _normalize_proposals(proposals: list[RuleProposal]) -> list[RuleProposal]:
+    """Normalise keys (:func:`normalize_key`) and collapse whitespace in texts.
 
+    Proposals with an invalid key or an empty text are dropped. An empty list is a valid
+    answer (the paper's critic outputs ``[]`` when a batch shows no reusable rule).
 
-def _coerce_proposals(output: Any) -> list[RuleProposal]:
-    """Validate critic output.
-
-    An empty list is a valid answer (the paper's critic outputs ``[]`` when a batch shows no
-    reusable rule). A non-empty reply none of whose items is a usable rule raises ``ValueError``.
+    Raises:
+        ValueError: ``proposals`` is non-empty but none of them is usable.
     """
-    if not isinstance(output, list | tuple):
-        raise ValueError(f"critic returned {type(output).__name__}, expected a list")
-    proposals: list[RuleProposal] = []
-    for item in output:
-        try:
-            if isinstance(item, RuleProposal):
-                prop = item
-            elif isinstance(item, dict):
-                prop = RuleProposal.model_validate(item)
-            elif isinstance(item, list | tuple) and len(item) == 2:
-                prop = RuleProposal(key=item[0], text=item[1])
-            else:
-                continue
-            text = " ".join(prop.text.split())
-            if text:
-                proposals.append(RuleProposal(key=normalize_key(prop.key), text=text))
-        except (ValidationError, ValueError, TypeError, AttributeError):
+    usable: list[RuleProposal] = []
+    for prop in proposals:
+        text = " ".join(prop.text.split())
+        if not text:
             continue
-    if output and not proposals:
+        try:
+            usable.append(RuleProposal(key=normalize_key(prop.key), text=text))
+        except ValueError:
+            continue
+    if proposals and not usable:
         raise ValueError("critic produced no valid rule")
-    return proposals
+    return usable
 
 
 class _SemanticPayload(BaseModel):
@@ -196,7 +182,6 @@ class SemanticMemory:
         self.clock = 0
         self.n_critic_calls = 0
         self.n_critic_failures = 0
-        self.last_error: str | None = None
         self._rules: dict[str, Rule] = {}
         self._pending: list[Mismatch] = []
 
@@ -239,19 +224,13 @@ class SemanticMemory:
             return CriticOutcome(ran=False)
         return self._revise(now)
 
-    def flush(self, step: int | None = None) -> CriticOutcome:
-        """Run the critic on a partial batch (e.g. at the end of a deployment)."""
-        if not self._pending:
-            return CriticOutcome(ran=False)
-        return self._revise(self._tick(step))
-
     def _revise(self, now: int) -> CriticOutcome:
         batch, self._pending = self._pending, []
         self.n_critic_calls += 1
         if self.critic is None:
             return self._fail("no critic configured")
         try:
-            proposals = _coerce_proposals(self.critic(self.env, list(batch)))
+            proposals = _normalize_proposals(self.critic(self.env, list(batch)))
         except Exception as exc:  # noqa: BLE001 - any critic failure must leave memory intact
             return self._fail(f"{type(exc).__name__}: {exc}")
         outcome = CriticOutcome(ran=True)
@@ -273,12 +252,10 @@ class SemanticMemory:
                 rule.evidence = 1.0
             rule.source_mismatches = (rule.source_mismatches + batch)[-MAX_SOURCES:]
             outcome.updated.append(prop.key)
-        self.last_error = None
         return outcome
 
     def _fail(self, error: str) -> CriticOutcome:
         self.n_critic_failures += 1
-        self.last_error = error
         return CriticOutcome(ran=True, error=error)
 
     def credit(self, shown_keys: Sequence[str], matched: bool, step: int | None = None) -> int:
@@ -309,32 +286,12 @@ class SemanticMemory:
             n += 1
         return n
 
-    def observe(
-        self,
-        shown_keys: Sequence[str],
-        mismatch: Mismatch,
-        matched: bool,
-        step: int | None = None,
-    ) -> CriticOutcome:
-        """Close one prediction: credit the shown rules, then queue the mismatch if any.
-
-        Args:
-            shown_keys: Keys returned by :meth:`render` for that prediction's prompt.
-            mismatch: The ``(state, action, prediction, gold_next)`` case.
-            matched: ``ẑ = z`` (see ``worldevolver.memory.factorizers.is_mismatch``).
-            step: Caller's step clock.
-        """
-        self.credit(shown_keys, matched, step)
-        if matched:
-            return CriticOutcome(ran=False)
-        return self.add_mismatch(mismatch, step)
-
     def ranked(self) -> list[Rule]:
         """Visible rules (``e > 0``) by evidence desc, updated_step desc, key."""
         visible = [r for r in self._rules.values() if r.visible]
         return sorted(visible, key=lambda r: (-r.evidence, -r.updated_step, r.key))
 
-    def render(self, token_budget: int | None = None, max_rules: int | None = None) -> RenderedRules:
+    def render(self, token_budget: int | None = None) -> RenderedRules:
         """Render the ``## Frame Axioms and Persistence Rules`` block.
 
         Rule lines are added in rank order until the next one would exceed the budget
@@ -345,8 +302,6 @@ class SemanticMemory:
         lines: list[str] = []
         keys: list[str] = []
         for rule in self.ranked():
-            if max_rules is not None and len(keys) >= max_rules:
-                break
             line = f"Rule {len(keys) + 1}: {rule.text} (evidence {rule.evidence:.2f})"
             cost = self.count_tokens(line)
             if budget is not None and used + cost > budget:

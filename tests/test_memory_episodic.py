@@ -8,11 +8,11 @@ import random
 import pytest
 
 from worldevolver.memory.episodic import (
-    COMPLETION_LABELS,
     EpisodicMemory,
     Provenance,
     Transition,
     jaccard,
+    render_cards,
 )
 from worldevolver.memory.store import MemoryFileError
 from worldevolver.text import tokens
@@ -57,13 +57,14 @@ def test_empty_and_unknown_queries():
     assert m.retrieve("") == []
     assert m.retrieve("xyzzy") == []
     assert m.retrieve("go to desk 1", k=0) == []
-    assert m.top1_next_observation("xyzzy") is None
+    assert m.retrieve("xyzzy", k=1) == []
     m.add(tr("!!!"))  # no tokens: stored but never retrievable
     assert len(m) == 2 and m.n_groups == 1
 
 
-def test_top1_next_observation(mem):
-    assert mem.top1_next_observation("open the fridge 1") == "after open fridge 1"
+def test_top1_hit_is_the_best_match(mem):
+    (hit,) = mem.retrieve("open the fridge 1", k=1)
+    assert hit.transition.next_observation == "after open fridge 1"
 
 
 def _scan(actions: list[str], query: str, k: int) -> list[tuple[float, int]]:
@@ -95,15 +96,15 @@ def test_matches_naive_scan_on_random_store(full_scan_max):
 
 def test_render_paper_block(mem):
     hits = mem.retrieve("open fridge 1", k=1)
-    assert mem.render(hits) == (
+    cards = [(h.transition.observation, h.transition.action, h.transition.next_observation) for h in hits]
+    assert render_cards(cards) == (
         "## Retrieved similar past transitions\n"
         "Transition 1:\n"
         "  State: o\n"
         "  Action: open fridge 1\n"
         "  Observation: after open fridge 1"
     )
-    assert "  Current state: o\n  Action: open fridge 1\n  Next state: after" in mem.render(hits, COMPLETION_LABELS)
-    assert mem.render([]) == ""
+    assert render_cards([]) == ""
 
 
 def test_clear(mem):

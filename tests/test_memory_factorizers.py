@@ -7,16 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from worldevolver.memory.factorizers import (
-    ALFWorldParser,
-    CallableFactorizer,
-    Factorizer,
-    ScienceWorldParser,
-    Triple,
-    agreement,
-    factorizer_for,
-    is_mismatch,
-)
+from worldevolver.memory.factorizers import CallableFactorizer, Factorizer, TemplateParser, Triple, triple_jaccard
+from worldevolver.memory.parsers.alfworld import BANNER, ALFWorldParser
+from worldevolver.memory.parsers.scienceworld import ScienceWorldParser
 
 FIXTURES = Path(__file__).parent / "fixtures" / "memory"
 
@@ -42,6 +35,8 @@ def sw() -> ScienceWorldParser:
 
 def test_protocol():
     assert isinstance(ALFWorldParser(), Factorizer) and isinstance(CallableFactorizer(lambda t: []), Factorizer)
+    assert isinstance(ALFWorldParser(), TemplateParser) and isinstance(ScienceWorldParser(), TemplateParser)
+    assert isinstance(ScienceWorldParser(), Factorizer)
 
 
 @pytest.mark.parametrize(("text", "expected"), [
@@ -91,6 +86,14 @@ def test_alfworld_real_fixture_covers_every_step(alf):
     opened = next(st for st in data if st["action"] == "open fridge 1")
     assert {T("fridge 1", "is", "open"), T("bread 1", "in", "fridge 1"), T("tomato 2", "in", "fridge 1")} <= (
         alf.factorize(opened["next_observation"]))
+
+
+@pytest.mark.parametrize("banner", [BANNER, BANNER.lower(), BANNER.upper(), f"  {BANNER}  "])
+def test_alfworld_banner_yields_nothing(alf, banner):
+    assert alf.factorize(banner) == frozenset()
+    assert alf.factorize(f"{banner}\n\nNothing happens.") == {T("action", "result", "nothing happens")}
+    # only a whole line is the banner; inside a sentence it is ordinary text
+    assert alf.factorize(f"{BANNER} Nothing happens.") != {T("action", "result", "nothing happens")}
 
 
 def test_unknown_sentence_fallback(alf, sw):
@@ -159,21 +162,40 @@ def test_scienceworld_real_fixture(sw):
 
 
 def test_mismatch_ignores_wording_order(alf):
+    # a mismatch is g(prediction) != g(gold), as the world model compares them
     gold = "You arrive at countertop 1. On the countertop 1, you see a apple 1, and a mug 3."
     same = "You arrive at countertop 1.  On the countertop 1, you see a mug 3, and an apple 1."
     other = "You arrive at countertop 1. On the countertop 1, you see a mug 3."
-    assert not is_mismatch(same, gold, alf)
-    assert is_mismatch(other, gold, alf)
+    assert alf.factorize(same) == alf.factorize(gold)
+    assert alf.factorize(other) != alf.factorize(gold)
 
 
-def test_cache_hits(alf):
-    alf.factorize("Nothing happens.")
-    alf.factorize("Nothing happens.")
-    assert alf.cache.hits == 1 and alf.cache.misses == 1 and len(alf.cache) == 1
-    small = ALFWorldParser(cache_size=1)
+class CountingParser(ALFWorldParser):
+    """Records every text that is actually parsed (a cache miss)."""
+
+    def __init__(self, cache_size: int = 4096) -> None:
+        super().__init__(cache_size)
+        self.parsed: list[str] = []
+
+    def _parse(self, text: str) -> set[Triple]:
+        self.parsed.append(text)
+        return super()._parse(text)
+
+
+def test_cache_hits():
+    alf = CountingParser()
+    first = alf.factorize("Nothing happens.")
+    assert alf.factorize("Nothing happens.") is first and alf.parsed == ["Nothing happens."]
+    small = CountingParser(cache_size=1)
     small.factorize("Nothing happens.")
+    small.factorize("You are carrying: a mug 1.")  # evicts "Nothing happens."
     small.factorize("You are carrying: a mug 1.")
-    assert len(small.cache) == 1
+    small.factorize("Nothing happens.")
+    assert small.parsed == ["Nothing happens.", "You are carrying: a mug 1.", "Nothing happens."]
+    lru = CountingParser(cache_size=2)
+    for text in ["a", "b", "a", "c", "a", "b"]:  # "a" was used last when "c" came: "b" is evicted
+        lru.factorize(text)
+    assert lru.parsed == ["a", "b", "c", "b"]
 
 
 def test_callable_factorizer_robustness():
@@ -183,6 +205,7 @@ def test_callable_factorizer_robustness():
         "fenced": 'Here you go:\n```json\n[["the fridge 1", "is", "open"]]\n```',
         "dict": {"triples": [["fridge 1", "is", "open"]]},
         "garbage": "I cannot do that",
+        "bracketed garbage": "I cannot [do] that",
         "number": 42,
     }
 
@@ -196,28 +219,37 @@ def test_callable_factorizer_robustness():
     for key in ["list", "json", "fenced", "dict"]:
         assert g.factorize(key) == want
     assert g.stats.bad_items == 2 and g.stats.failures == 0
-    for key in ["garbage", "number", "raise"]:
+    for key in ["garbage", "bracketed garbage", "number", "raise"]:
         assert g.factorize(key) == frozenset()
-    assert g.stats.failures == 3
+    assert g.stats.failures == 4
     g.factorize("list")
-    assert g.stats.calls == 7  # cached success is not re-requested
+    assert g.stats.calls == 8  # cached success is not re-requested
+    g.factorize("garbage")
+    assert g.stats.calls == 9 and g.stats.failures == 5  # failures are not cached
 
 
-def test_agreement(alf):
-    texts = ["Nothing happens.", "You arrive at safe 1. The safe 1 is closed."]
-    assert agreement(alf, alf, texts) == 1.0
+def test_callable_factorizer_cache_size():
+    seen: list[str] = []
+
+    def fn(text):
+        seen.append(text)
+        return [[text, "is", "seen"]]
+
+    g = CallableFactorizer(fn, cache_size=1)
+    assert g.factorize("a") == {T("a", "is", "seen")}
+    g.factorize("a")
+    g.factorize("b")
+    g.factorize("a")
+    assert seen == ["a", "b", "a"] and g.stats.calls == 3
+
+
+def test_triple_jaccard(alf):
+    safe = alf.factorize("You arrive at safe 1. The safe 1 is closed.")
+    assert triple_jaccard(safe, safe) == 1.0 and triple_jaccard(frozenset(), frozenset()) == 1.0
     half = CallableFactorizer(lambda t: [["agent", "at", "safe 1"]] if "safe" in t else [])
-    # text 1: {} vs {nothing happens} -> 0; text 2: 1 shared of 2 -> 0.5
-    assert agreement(alf, half, texts) == pytest.approx(0.25)
-    with pytest.raises(ValueError):
-        agreement(alf, half, [])
-
-
-def test_factorizer_for():
-    assert isinstance(factorizer_for("ALFWorld"), ALFWorldParser)
-    assert isinstance(factorizer_for("science_world"), ScienceWorldParser)
-    with pytest.raises(ValueError):
-        factorizer_for("webshop")
+    # {} vs {nothing happens} -> 0; 1 shared of 2 -> 0.5
+    assert triple_jaccard(half.factorize("Nothing happens."), alf.factorize("Nothing happens.")) == 0.0
+    assert triple_jaccard(half.factorize("safe"), safe) == pytest.approx(0.5)
 
 
 def test_scienceworld_nested_tab_lists(sw):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from worldevolver.memory.episodic import Provenance, Transition
+from worldevolver.memory.episodic import Provenance, Transition, render_cards
 from worldevolver.memory.rawm_library import RAWMLibrary, default_key, exclude_from_step
 from worldevolver.memory.store import MemoryFileError
 from worldevolver.text import tokens
@@ -61,7 +61,8 @@ def test_exclusion_hooks(lib):
 
 
 def test_render_cards(lib):
-    text = lib.render(lib.search("kitchen", "open fridge", k=1))
+    hits = lib.search("kitchen", "open fridge", k=1)
+    text = render_cards((h.transition.observation, h.transition.action, h.transition.next_observation) for h in hits)
     assert text == ("## Retrieved similar past transitions\nTransition 1:\n  State: kitchen\n"
                     "  Action: open fridge\n  Observation: after open fridge")
     assert default_key("s", "a") == "State: s\nAction: a"

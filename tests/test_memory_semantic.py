@@ -11,10 +11,10 @@ from worldevolver.memory.semantic import (
     Mismatch,
     RuleProposal,
     SemanticMemory,
-    approx_tokens,
     normalize_key,
 )
 from worldevolver.memory.store import MemoryFileError
+from worldevolver.text import approx_tokens
 
 
 def mm(i: int = 0) -> Mismatch:
@@ -43,7 +43,7 @@ def test_batch_of_k_ms_triggers_critic_once():
     assert not mem.add_mismatch(mm(1)).ran
     assert len(critic.calls) == 0 and len(mem.pending) == 2
     out = mem.add_mismatch(mm(2))
-    assert out.ran and out.created == ["a.b"] and out.keys == ["a.b"]
+    assert out.ran and out.created == ["a.b"] and out.updated == [] and out.error is None
     assert critic.calls == [("alfworld", [mm(0), mm(1), mm(2)])]
     assert mem.pending == [] and mem.n_critic_calls == 1
     assert mem.get("a.b").source_mismatches == [mm(0), mm(1), mm(2)]
@@ -101,7 +101,11 @@ def test_render_order_format_and_budget():
     # budget: header (6 words -> 8 tokens) + "Rule 1: Rule b. (evidence 2.00)" (6 words -> 8) = 16
     assert mem.render(token_budget=16).keys == ["b"]
     assert mem.render(token_budget=15).keys == []
-    assert mem.render(max_rules=2).keys == ["b", "c"]
+    budgeted = SemanticMemory(ScriptedCritic([RuleProposal(key="b", text="Rule b."),
+                                              RuleProposal(key="c", text="Rule c has more words.")]),
+                              token_budget=16)  # the constructor's budget is the default
+    budgeted.add_mismatch(mm(0))
+    assert budgeted.render().keys == ["b"] and budgeted.render(token_budget=100).keys == ["b", "c"]
     words = SemanticMemory(critic, count_tokens=lambda s: len(s.split()))
     assert words.count_tokens("a b c") == 3
     assert approx_tokens("one two three") == 4
@@ -109,36 +113,37 @@ def test_render_order_format_and_budget():
 
 def test_critic_failures_leave_memory_intact():
     good = [RuleProposal(key="keep", text="kept")]
-    critic = ScriptedCritic(good, RuntimeError("boom"), "not a list", [{"key": "", "text": "x"}], [],
-                            [{"key": "New Key", "text": "  spaced   text "}, ("bad/key", "y"), 7])
+    critic = ScriptedCritic(good, RuntimeError("boom"), "not a list", [RuleProposal(key="", text="x")],
+                            [RuleProposal(key="blank", text=" \n ")], [],
+                            [RuleProposal(key="New Key", text="  spaced   text "),
+                             RuleProposal(key="bad/key", text="y"), RuleProposal(key="empty", text="")])
     mem = SemanticMemory(critic)
     mem.add_mismatch(mm(0))
     before = mem.rules
-    for i in range(1, 4):
+    for i in range(1, 5):
         out = mem.add_mismatch(mm(i))
-        assert out.ran and out.error and not out.keys
+        assert out.ran and out.error and not out.created and not out.updated
         assert mem.rules == before
-    assert mem.n_critic_failures == 3 and mem.pending == []
-    out = mem.add_mismatch(mm(4))  # "[]": the paper's "no reusable rule" answer, not a failure
-    assert out.ran and out.error is None and not out.keys and mem.rules == before
-    assert mem.n_critic_failures == 3
-    out = mem.add_mismatch(mm(5))  # partially valid output: valid items applied
-    assert out.created == ["new_key"] and mem.get("new_key").text == "spaced text"
-    assert mem.n_critic_failures == 3 and mem.last_error is None
+    assert mem.n_critic_failures == 4 and mem.pending == []
+    out = mem.add_mismatch(mm(5))  # "[]": the paper's "no reusable rule" answer, not a failure
+    assert out.ran and out.error is None and not out.created and not out.updated and mem.rules == before
+    assert mem.n_critic_failures == 4
+    out = mem.add_mismatch(mm(6))  # partially valid output: valid items applied
+    assert out.created == ["new_key"] and mem.get("new_key").text == "spaced text" and out.error is None
+    assert mem.n_critic_failures == 4 and len(mem) == 2
+
+
+def test_critic_error_messages():
+    critic = ScriptedCritic(RuntimeError("boom"), [RuleProposal(key="bad/key", text="y")])
+    mem = SemanticMemory(critic)
+    assert mem.add_mismatch(mm(0)).error == "RuntimeError: boom"
+    assert mem.add_mismatch(mm(1)).error == "ValueError: critic produced no valid rule"
 
 
 def test_no_critic_counts_failure():
     mem = SemanticMemory(None)
     assert mem.add_mismatch(mm()).error == "no critic configured"
     assert len(mem) == 0 and mem.n_critic_failures == 1
-
-
-def test_flush_runs_partial_batch():
-    critic = ScriptedCritic([RuleProposal(key="x", text="x")])
-    mem = SemanticMemory(critic, k_ms=4)
-    assert not mem.flush().ran
-    mem.add_mismatch(mm())
-    assert mem.flush().created == ["x"] and critic.calls[0][1] == [mm()]
 
 
 @pytest.mark.parametrize(("raw", "key"), [("Frame.Open Door", "frame.open_door"), ("a..b.", "a.b"),
@@ -184,8 +189,8 @@ def test_load_corrupt_file(tmp_path):
         SemanticMemory.load(p)
 
 
-def test_observe_credits_then_queues_mismatch():
-    from worldevolver.memory.factorizers import ALFWorldParser, is_mismatch
+def test_credit_then_queue_mismatch_as_the_world_model_does():
+    from worldevolver.memory.parsers.alfworld import ALFWorldParser
 
     g = ALFWorldParser()
     critic = ScriptedCritic([RuleProposal(key="r1", text="one")], [RuleProposal(key="r2", text="two")])
@@ -194,7 +199,11 @@ def test_observe_credits_then_queues_mismatch():
     shown = mem.render().keys
     pred, gold = "Nothing happens.", "You arrive at safe 1. The safe 1 is closed."
     case = Mismatch(state="s", action="go to safe 1", prediction=pred, gold_next=gold)
-    out = mem.observe(shown, case, matched=not is_mismatch(pred, gold, g))
+    matched = g.factorize(pred) == g.factorize(gold)
+    assert not matched
+    mem.credit(shown, matched)
+    out = mem.add_mismatch(case)
     assert out.created == ["r2"] and mem.get("r1").evidence == 0.0
     assert critic.calls[-1][1] == [case]
-    assert not mem.observe(["r2"], case, matched=True).ran and mem.get("r2").evidence == 2.0
+    assert mem.credit(["r2"], matched=True) == 1 and mem.get("r2").evidence == 2.0
+    assert len(critic.calls) == 2 and mem.pending == []
