@@ -11,19 +11,12 @@ Implementations:
   declared dependencies pull in sentence-transformers and torch, which this code does
   not use), or from any folder holding those two files.
 * :class:`LiteLLMEmbedder` — any provider model via ``litellm.embedding``.
-* :class:`CachedEmbedder` — wraps either with a diskcache store keyed by
+* :class:`CachedEmbedder` — wraps either with a SQLite table keyed by
   ``(model id, sha256(text))``; vectors are stored as raw little-endian float32 bytes
   (no pickle).
 
-Cost of the offline default (measured on this 2-core machine, numpy 2.4 / OpenBLAS,
-while other jobs kept the load average near 4): load 1.5-3 s; compute is about
-21 MFLOP per word piece, i.e. roughly 1 ms per word piece on one busy core: ~10 ms for an
-8-piece action, ~30 ms for a 30-piece ALFWorld observation, ~150 ms for a 143-piece
-ScienceWorld room description (``OPENBLAS_NUM_THREADS=1``; with two BLAS threads on a
-quieter machine the 8-piece case took 4.4 ms, but under contention two threads were
-~8x slower, so prefer one thread on shared CPUs). Install size: 80 MB (the package's
-``model.zip``), nothing else. Output matched sentence-transformers 6.3 (torch, CPU) on
-the same weights to max-abs-diff 2e-7 per coordinate in a one-off check.
+Load time, per-word-piece cost and the agreement of :class:`MiniLMEmbedder` with
+sentence-transformers on the same weights are measured in ``docs/results.md``.
 """
 
 from __future__ import annotations
@@ -228,48 +221,76 @@ class LiteLLMEmbedder:
         return l2_normalize(np.asarray(rows, dtype=np.float32))
 
 
+EMBEDDINGS_FILE = "embeddings.sqlite"
+
+
 class CachedEmbedder:
     """Disk-cached wrapper: each text is embedded once per model id.
 
+    The cache is ``embeddings.sqlite`` in ``directory``: one SQLite table
+    ``vectors(key TEXT PRIMARY KEY, value BLOB NOT NULL)`` of raw little-endian
+    float32 bytes, read back with ``numpy.frombuffer`` only (never a pickle).
+
     Args:
         inner: The embedder to cache.
-        directory: diskcache directory.
+        directory: The cache's directory (created if missing).
+
+    Raises:
+        CorruptCacheError: the directory holds an earlier version's diskcache ``cache.db``
+            (remove it; the cache refills itself), a file that is not an embedding cache, or,
+            from :meth:`embed`, an entry that is not a float32 vector of the model's width.
     """
 
     def __init__(self, inner: Embedder, directory: str | os.PathLike[str]) -> None:
-        import diskcache
+        from worldevolver.lm.sqlite_table import SqliteTable, refuse_legacy
 
+        refuse_legacy(Path(directory), "embedding cache",
+                      f"remove it (the cache refills itself): rm {Path(directory) / 'cache.db'}")
         self.inner = inner
         self.model_id = inner.model_id
-        self._cache = diskcache.Cache(str(directory))
+        self._cache = SqliteTable(Path(directory) / EMBEDDINGS_FILE, "vectors", "value BLOB NOT NULL",
+                                  readonly=False, label="embedding cache")
         self.hits = 0
         self.misses = 0
 
     def _key(self, text: str) -> str:
         return f"{self.model_id}|{hashlib.sha256(text.encode('utf-8')).hexdigest()}"
 
+    def _read(self, key: str) -> np.ndarray | None:
+        row = self._cache.get(key)
+        if row is None:
+            return None
+        raw = row[0]
+        if not isinstance(raw, bytes) or not raw or len(raw) % 4:
+            size = len(raw) if isinstance(raw, bytes | str) else 0
+            raise self._cache.error(f"holds a {type(raw).__name__} of {size} bytes, not a float32 vector", key)
+        return np.frombuffer(raw, dtype="<f4")
+
     def embed(self, texts: Sequence[str]) -> np.ndarray:
         """Embed ``texts``, reading cached rows and embedding only the misses."""
         found: dict[int, np.ndarray] = {}
         missing: list[int] = []
         for i, text in enumerate(texts):
-            raw = self._cache.get(self._key(text))
-            if isinstance(raw, bytes):
-                found[i] = np.frombuffer(raw, dtype="<f4")
-            else:
+            vec = self._read(self._key(text))
+            if vec is None:
                 missing.append(i)
+            else:
+                found[i] = vec
         self.hits += len(found)
         self.misses += len(missing)
         if missing:
             uniq = list(dict.fromkeys(texts[i] for i in missing))
             vecs = self.inner.embed(uniq)
             by_text = dict(zip(uniq, vecs, strict=True))
-            for text, vec in by_text.items():
-                self._cache.set(self._key(text), np.asarray(vec, dtype="<f4").tobytes())
+            self._cache.put_many((self._key(text), np.asarray(vec, dtype="<f4").tobytes())
+                                 for text, vec in by_text.items())
             for i in missing:
                 found[i] = by_text[texts[i]]
         if not texts:
             return np.zeros((0, 0), dtype=np.float32)
+        widths = {len(v) for v in found.values()}
+        if len(widths) > 1:
+            raise self._cache.error(f"holds vectors of widths {sorted(widths)} for model {self.model_id!r}")
         return np.stack([found[i] for i in range(len(texts))]).astype(np.float32)
 
     def close(self) -> None:

@@ -5,10 +5,14 @@ so that a person can audit its rules and transitions. Writes go to a temporary f
 the same directory followed by :func:`os.replace`, so a crash never leaves a half-written
 file behind. Loading a missing, corrupt, foreign or newer-version file raises
 :class:`MemoryFileError` naming the file.
+
+:func:`write_atomic` and :func:`write_json_atomic` are the one atomic writer of the package:
+memories and run folders (state, summaries, tau files) all write through them.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import tempfile
@@ -32,6 +36,47 @@ class MemoryFile(BaseModel):
     payload: dict[str, Any]
 
 
+@functools.cache
+def _umask() -> int:
+    """The process umask (read once: ``os.umask`` can only be read by setting it)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def write_atomic(path: str | os.PathLike[str], text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically and durably.
+
+    The text goes to a unique temporary file in the destination's folder (created if missing),
+    is flushed and fsynced, then renamed over ``path``; on any failure the temporary file is
+    removed and ``path`` keeps its previous content. The file gets the permissions of a file
+    created with :func:`open` (``0o666`` less the umask), not ``mkstemp``'s private ``0o600``.
+
+    Returns:
+        The destination path.
+    """
+    dest = Path(path)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
+    try:
+        if hasattr(os, "fchmod"):  # POSIX
+            os.fchmod(fd, 0o666 & ~_umask())
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, dest)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return dest
+
+
+def write_json_atomic(path: str | os.PathLike[str], payload: Any) -> Path:
+    """Write ``payload`` as indented JSON (non-ASCII kept, unknown types as ``str``) with :func:`write_atomic`."""
+    return write_atomic(path, json.dumps(payload, indent=2, ensure_ascii=False, default=str) + "\n")
+
+
 def save_json(path: str | os.PathLike[str], fmt: str, payload: dict[str, Any]) -> Path:
     """Atomically write ``payload`` under the envelope ``fmt`` as indented JSON.
 
@@ -43,21 +88,7 @@ def save_json(path: str | os.PathLike[str], fmt: str, payload: dict[str, Any]) -
     Returns:
         The destination path.
     """
-    dest = Path(path)
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    text = MemoryFile(format=fmt, payload=payload).model_dump_json(indent=2)
-    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.write("\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, dest)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return dest
+    return write_atomic(path, MemoryFile(format=fmt, payload=payload).model_dump_json(indent=2) + "\n")
 
 
 def load_json(path: str | os.PathLike[str], fmt: str) -> dict[str, Any]:

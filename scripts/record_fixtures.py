@@ -2,9 +2,12 @@
 
 Usage: python scripts/record_fixtures.py [--out tests/fixtures/replay]
 
-Every LLM call made here goes through ``--cache-mode record``; the tests then
+Every LLM call made here goes through ``--cache-mode record`` into a temporary
+store, which is then written as readable JSON (``calls.json``: ``{request key:
+record}``, :meth:`~worldevolver.lm.ReplayStore.export_records`); the tests
+rebuild a store from it (:meth:`~worldevolver.lm.ReplayStore.import_records`),
 serve the same calls with ``--cache-mode replay`` and fail on any miss. The
-expected outputs are written next to the store as ``expected.json``.
+expected outputs are written next to it as ``expected.json``.
 """
 
 from __future__ import annotations
@@ -14,10 +17,11 @@ import contextlib
 import io
 import json
 import shutil
+import tempfile
 from pathlib import Path
 
 from worldevolver.cli import main as cli_main
-from worldevolver.lm import configure_cache
+from worldevolver.lm import ReplayStore
 
 # `worldevolver ask` argument lists whose stdout the CLI test must reproduce in replay mode.
 ASK_ARGS = [
@@ -44,11 +48,14 @@ def main() -> None:
     if out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True)
-    expected = {"ask": record_ask(out / "store")}
-    store = configure_cache("replay", out / "store")
+    with tempfile.TemporaryDirectory(prefix="fixtures-llm-") as store_dir:
+        expected = {"ask": record_ask(Path(store_dir))}
+        store = ReplayStore(store_dir, "replay")
+        calls = store.export_records()
+        store.close()
+    (out / "calls.json").write_text(json.dumps(calls, indent=1, sort_keys=True, ensure_ascii=False) + "\n")
     (out / "expected.json").write_text(json.dumps(expected, indent=2, ensure_ascii=False) + "\n")
-    print(f"recorded {len(store)} calls into {out}")
-    store.close()
+    print(f"recorded {len(calls)} calls into {out / 'calls.json'}")
 
 
 if __name__ == "__main__":

@@ -1,15 +1,18 @@
-"""Embeddings: offline MiniLM (numpy), safetensors parsing, disk cache, litellm adapter."""
+"""Embeddings: offline MiniLM (numpy), safetensors parsing, disk cache (data only), litellm adapter."""
 
 from __future__ import annotations
 
 import importlib.util
 import json
+import pickle
+import sqlite3
 import struct
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
+from worldevolver.lm import FATAL_ERRORS, CorruptCacheError
 from worldevolver.memory import embeddings as emb
 from worldevolver.memory.embeddings import CachedEmbedder, Embedder, LiteLLMEmbedder, parse_safetensors
 
@@ -52,13 +55,52 @@ def test_cached_embedder_stores_raw_float32(tmp_path):
     again = cached.embed(["abc", "ab"])
     assert np.array_equal(again, first[[1, 0]]) and inner.seen == ["ab", "abc"]
     assert (cached.hits, cached.misses) == (2, 3)
-    raw = cached._cache.get(cached._key("ab"))
-    assert isinstance(raw, bytes) and len(raw) == 16  # 4 float32, no pickle
     cached.close()
+    with sqlite3.connect(tmp_path / "cache" / "embeddings.sqlite") as db:
+        rows = dict(db.execute("SELECT key, value FROM vectors").fetchall())
+    raw = rows[cached._key("ab")]
+    assert isinstance(raw, bytes) and len(raw) == 16  # 4 float32, no pickle
+    assert np.array_equal(np.frombuffer(raw, dtype="<f4"), first[0])
     reopened = CachedEmbedder(CountingEmbedder(), tmp_path / "cache")
     reopened.embed(["ab"])
     assert reopened.inner.seen == [] and reopened.hits == 1
     assert isinstance(reopened, Embedder)
+
+
+class Marker:
+    """Unpickling this creates ``path``."""
+
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __reduce__(self):
+        return open, (self.path, "w")
+
+
+def test_cached_embedder_refuses_an_old_diskcache_file(tmp_path):
+    (tmp_path / "cache").mkdir()
+    with sqlite3.connect(tmp_path / "cache" / "cache.db") as db:  # diskcache's table with a planted pickle row
+        db.execute("CREATE TABLE Cache (rowid INTEGER PRIMARY KEY, key BLOB, raw INTEGER, mode INTEGER, "
+                   "filename TEXT, value BLOB)")
+        db.execute("INSERT INTO Cache (key, raw, mode, value) VALUES ('k', 1, 4, ?)",
+                   (pickle.dumps(Marker(tmp_path / "marker")),))
+    with pytest.raises(CorruptCacheError, match=r"cache\.db is a diskcache embedding cache .* remove it"):
+        CachedEmbedder(CountingEmbedder(), tmp_path / "cache")
+    assert not (tmp_path / "marker").exists()
+
+
+@pytest.mark.parametrize("planted", ["pickle", "text", "odd-length"])
+def test_cached_embedder_refuses_what_is_not_a_vector(tmp_path, planted):
+    cached = CachedEmbedder(CountingEmbedder(), tmp_path)
+    cached.embed(["ab"])
+    value = {"pickle": pickle.dumps(Marker(tmp_path / "marker"), protocol=0).decode("latin-1"),
+             "text": "[1.0, 0.0, 0.0, 0.0]", "odd-length": b"\x00" * 15}[planted]
+    with sqlite3.connect(tmp_path / "embeddings.sqlite") as db:
+        db.execute("UPDATE vectors SET value = ?", (value,))
+    with pytest.raises(CorruptCacheError, match=r"embedding cache .*embeddings\.sqlite: entry .* not a float32 vector"):
+        cached.embed(["ab"])
+    assert not (tmp_path / "marker").exists()
+    assert CorruptCacheError in FATAL_ERRORS
 
 
 def test_litellm_embedder_normalises(monkeypatch):

@@ -6,9 +6,7 @@ import asyncio
 import json
 import socket
 import sqlite3
-import zlib
 
-import diskcache
 import pytest
 from fake_provider import install_fake_provider
 
@@ -83,26 +81,61 @@ def test_async_call_replays_a_sync_recording(tmp_path, fake):
     assert fake.calls == 1
 
 
-def test_storage_is_json_only(tmp_path, fake):
+def test_storage_is_json_text_in_one_table(tmp_path, fake):
     configure_cache("record", tmp_path)
     complete(make_lm("fake/model"), "x")
-    with sqlite3.connect(tmp_path / "cache.db") as db:
-        rows = db.execute("SELECT value, filename FROM Cache").fetchall()
-    assert rows
-    for value, filename in rows:
-        raw = value if value is not None else (tmp_path / filename).read_bytes()
-        record = json.loads(zlib.decompress(raw))  # JSON, never a pickle
-        assert record["kind"] == "model_response"
-        assert record["data"]["choices"][0]["message"]["content"] == "You open the fridge 1."
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["calls.sqlite"]
+    with sqlite3.connect(tmp_path / "calls.sqlite") as db:
+        rows = db.execute("SELECT key, value, typeof(value) FROM calls").fetchall()
+    assert len(rows) == 1
+    key, value, kind = rows[0]
+    assert kind == "text" and len(key) == 64
+    record = json.loads(value)  # JSON, never a pickle
+    assert record["kind"] == "model_response"
+    assert record["data"]["choices"][0]["message"]["content"] == "You open the fridge 1."
+
+
+def test_export_then_import_round_trips(tmp_path, fake):
+    configure_cache("record", tmp_path / "a")
+    lm = make_lm("fake/model")
+    recorded = [complete(lm, prompt).text for prompt in ("x", "y")]
+    exported = ReplayStore(tmp_path / "a", "replay").export_records()
+    assert len(exported) == 2 and list(exported) == sorted(exported)
+    assert json.loads(json.dumps(exported)) == exported
+    copy = ReplayStore(tmp_path / "b", "record")
+    assert copy.import_records(exported) == 2
+    copy.close()
+    configure_cache("replay", tmp_path / "b")
+    assert [complete(make_lm("fake/model"), prompt).text for prompt in ("x", "y")] == recorded
+    assert fake.calls == 2
+    assert ReplayStore(tmp_path / "b", "replay").export_records() == exported
+
+
+def test_import_refuses_bad_records_and_other_modes(tmp_path):
+    store = ReplayStore(tmp_path, "record")
+    with pytest.raises(ValueError, match="unexpected shape"):
+        store.import_records({"k1": {"kind": "dict", "data": {}}, "k2": {"oops": 1}})
+    assert len(store) == 0, "nothing is imported when one record is bad"
+    with pytest.raises(ValueError, match="record mode"):
+        ReplayStore(tmp_path, "replay").import_records({})
+
+
+def test_replay_of_a_missing_store_creates_nothing(tmp_path, fake):
+    configure_cache("replay", tmp_path / "none")
+    with pytest.raises(ReplayMissError):
+        complete(make_lm("fake/model"), "x")
+    assert not (tmp_path / "none").exists()
 
 
 def test_corrupt_entry_is_a_clear_error(tmp_path):
     request = {"model": "fake/model", "messages": [{"role": "user", "content": "x"}]}
-    with diskcache.Cache(str(tmp_path), disk=diskcache.JSONDisk) as raw:
-        raw.set(request_key(request), {"unexpected": True})
-    store = ReplayStore(tmp_path, "replay")
-    with pytest.raises(CorruptCacheError):
-        store.get(request)
+    store = ReplayStore(tmp_path, "record")
+    store.import_records({request_key(request): {"kind": "dict", "data": {}}})
+    store.close()
+    with sqlite3.connect(tmp_path / "calls.sqlite") as db:
+        db.execute("UPDATE calls SET value = ?", (json.dumps({"unexpected": True}),))
+    with pytest.raises(CorruptCacheError, match=r"replay store .*calls\.sqlite: entry [0-9a-f]{16} has an unexpected"):
+        ReplayStore(tmp_path, "replay").get(request)
 
 
 def test_unknown_mode_rejected(tmp_path):

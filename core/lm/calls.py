@@ -7,12 +7,12 @@ path used by ``worldevolver ask`` and by the fallback confidence estimator.
 from __future__ import annotations
 
 import logging
-import time
 import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
 from worldevolver.lm.confidence import Confidence, agreement_confidence, field_confidence
+from worldevolver.lm.usage import Usage, measure_usage
 
 logger = logging.getLogger(__name__)
 _warned_no_logprobs: set[str] = set()
@@ -22,24 +22,41 @@ COMPLETION_FORM = {"extra_body": {"prompt_format": "completion"}}
 
 @dataclass
 class Completion:
-    """One completion: text, confidence, usage and wall time."""
+    """One completion: text, confidence (``confidence.source`` says how q was obtained) and usage.
+
+    ``prompt_tokens``, ``completion_tokens``, ``seconds`` and ``calls`` read :attr:`usage`.
+    """
 
     text: str
     confidence: Confidence
-    prompt_tokens: int = 0
-    completion_tokens: int = 0
-    seconds: float = 0.0
-    calls: int = 1
+    usage: Usage = field(default_factory=Usage)
     raw_logprobs: Any = field(default=None, repr=False)
 
+    @property
+    def prompt_tokens(self) -> int:
+        return self.usage.prompt_tokens
 
-def warn_no_logprobs(model: str) -> None:
+    @property
+    def completion_tokens(self) -> int:
+        return self.usage.completion_tokens
+
+    @property
+    def seconds(self) -> float:
+        return self.usage.latency_s
+
+    @property
+    def calls(self) -> int:
+        return self.usage.llm_calls
+
+
+def warn_no_logprobs(model: str, reason: str | None = None) -> None:
     """Say once per model that log-probs are unavailable and which estimator replaces them."""
     if model in _warned_no_logprobs:
         return
     _warned_no_logprobs.add(model)
+    why = f" ({reason})" if reason else ""
     warnings.warn(
-        f"{model} returned no token log-probs; confidence falls back to the agreement of sampled "
+        f"{model} returned no token log-probs{why}; confidence falls back to the agreement of sampled "
         "predictions (mean token F1 against the greedy output)",
         RuntimeWarning,
         stacklevel=3,
@@ -47,7 +64,11 @@ def warn_no_logprobs(model: str) -> None:
 
 
 def usage_of(lm) -> tuple[int, int]:
-    """(prompt, completion) tokens of the LM's last call, from its history."""
+    """(prompt, completion) tokens of the LM's last call, from its history.
+
+    Deprecated: it reads the shared ``lm.history`` and races when threads share
+    an LM. Measure with :func:`worldevolver.lm.usage.measure_usage` instead.
+    """
     if not getattr(lm, "history", None):
         return 0, 0
     entry = lm.history[-1]
@@ -56,6 +77,10 @@ def usage_of(lm) -> tuple[int, int]:
     if not isinstance(usage, dict):
         usage = usage.model_dump() if hasattr(usage, "model_dump") else dict(usage)
     return int(usage.get("prompt_tokens") or 0), int(usage.get("completion_tokens") or 0)
+
+
+def _text(output: Any) -> str:
+    return output["text"] if isinstance(output, dict) else output
 
 
 def complete(lm, prompt: str, *, completion_form: bool = False, fallback_samples: int = 3,
@@ -69,30 +94,27 @@ def complete(lm, prompt: str, *, completion_form: bool = False, fallback_samples
         fallback_samples: samples drawn for the agreement estimator when no log-probs come back.
         fallback_temperature: their temperature.
         **kwargs: extra generation parameters for this call.
+
+    Returns:
+        The :class:`Completion`; its ``usage`` covers the greedy call and any samples.
     """
     extra = dict(COMPLETION_FORM) if completion_form else {}
-    start = time.perf_counter()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        outputs = lm(messages=[{"role": "user", "content": prompt}], logprobs=True, **extra, **kwargs)
-    seconds = time.perf_counter() - start
-    first = outputs[0]
-    text = first["text"] if isinstance(first, dict) else first
-    raw = first.get("logprobs") if isinstance(first, dict) else None
-    prompt_tokens, completion_tokens = usage_of(lm)
-    confidence = field_confidence(raw, text) if raw else Confidence.unavailable()
-    calls = 1
-    if confidence.q is None and text.strip() and fallback_samples > 0:
-        warn_no_logprobs(lm.model)
-        samples = []
-        for i in range(fallback_samples):
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", DeprecationWarning)
-                out = lm(messages=[{"role": "user", "content": prompt}], temperature=fallback_temperature,
-                         seed=1000 + i, **extra, **kwargs)
-            samples.append(out[0]["text"] if isinstance(out[0], dict) else out[0])
-            calls += 1
-        confidence = agreement_confidence(text, samples)
-        seconds = time.perf_counter() - start
-    return Completion(text=text, confidence=confidence, prompt_tokens=prompt_tokens,
-                      completion_tokens=completion_tokens, seconds=seconds, calls=calls, raw_logprobs=raw)
+    messages = [{"role": "user", "content": prompt}]
+    with measure_usage() as meter:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            outputs = lm(messages=messages, logprobs=True, **extra, **kwargs)
+        first = outputs[0]
+        text = _text(first)
+        raw = first.get("logprobs") if isinstance(first, dict) else None
+        confidence = field_confidence(raw, text) if raw else Confidence.unavailable()
+        if confidence.q is None and text.strip() and fallback_samples > 0:
+            warn_no_logprobs(lm.model)
+            samples = []
+            for i in range(fallback_samples):
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", DeprecationWarning)
+                    out = lm(messages=messages, temperature=fallback_temperature, seed=1000 + i, **extra, **kwargs)
+                samples.append(_text(out[0]))
+            confidence = agreement_confidence(text, samples)
+    return Completion(text=text, confidence=confidence, usage=meter.usage, raw_logprobs=raw)

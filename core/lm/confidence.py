@@ -16,6 +16,18 @@ turns each into a list of :class:`TokenLogprob`:
   ``{"tokens": [...], "token_logprobs": [...], "text_offset": [...]}``;
 * a bare list of either token dicts or ``(token, logprob)`` pairs.
 
+vLLM answers in the first two shapes. Where a chat-style token's ``bytes`` do
+not decode to its ``token`` string (OpenAI splits a multi-byte character over
+tokens and shows byte escapes), token texts are rebuilt from the running
+UTF-8 byte string, so character offsets match the decoded completion.
+
+Sentinels: a log-prob below :data:`LOGPROB_FLOOR` (vLLM writes ``-9999.0`` for
+a token it has no log-prob for), ``-inf`` or NaN is not a probability. Such
+tokens keep their place (offsets are unchanged) but are left out of the mean
+and counted in ``Confidence.n_dropped``; when every token of the span is one,
+the confidence is unavailable. A real token at -100 has probability e^-100
+≈ 4e-44, below float32's smallest normal number, so no live sampler draws it.
+
 When a provider gives no log-probs, :func:`agreement_confidence` is the
 documented fallback estimator: the mean token-F1 agreement between the
 greedy prediction and n sampled predictions. It is never a silent 1.0.
@@ -32,6 +44,8 @@ from typing import Any, Literal
 from worldevolver.text import token_f1
 
 ConfidenceSource = Literal["logprobs", "agreement", "unavailable"]
+LOGPROB_FLOOR = -100.0
+"""Log-probs below this are sentinels, not probabilities (see the module docstring)."""
 
 
 @dataclass(frozen=True)
@@ -52,12 +66,14 @@ class Confidence:
         mean_logprob: the mean log-prob ℓ (float64); compare ``ℓ >= log τ``.
         n_tokens: how many tokens the mean is over.
         source: how q was obtained.
+        n_dropped: tokens of the span left out of the mean as sentinels (:data:`LOGPROB_FLOOR`).
     """
 
     q: float | None
     mean_logprob: float | None
     n_tokens: int
     source: ConfidenceSource
+    n_dropped: int = 0
 
     @classmethod
     def unavailable(cls) -> Confidence:
@@ -93,7 +109,7 @@ def normalize_logprobs(raw: Any) -> list[TokenLogprob] | None:
         return None
     content = _get(raw, "content")
     if content is not None:
-        return _from_pairs((_get(t, "token", ""), _get(t, "logprob")) for t in content)
+        return _from_chat_content(content)
     tokens = _get(raw, "tokens")
     if tokens is not None:
         values = _get(raw, "token_logprobs") or []
@@ -115,6 +131,19 @@ def normalize_logprobs(raw: Any) -> list[TokenLogprob] | None:
                 pairs.append((_get(item, "token", ""), _get(item, "logprob")))
         return _from_pairs(pairs)
     return None
+
+
+def _from_chat_content(content: Iterable[Any]) -> list[TokenLogprob]:
+    items = [(str(_get(t, "token", "")), _get(t, "logprob"), _get(t, "bytes")) for t in content]
+    if not items or any(b is None for _, _, b in items) or all(t.encode("utf-8") == bytes(b) for t, _, b in items):
+        return _from_pairs((t, lp) for t, lp, _ in items)
+    pairs, buffer, done = [], b"", 0
+    for _, logprob, raw_bytes in items:  # rebuild texts from bytes: a split character lands on its last token
+        buffer += bytes(raw_bytes)
+        decoded = buffer.decode("utf-8", errors="ignore")
+        pairs.append((decoded[done:], logprob))
+        done = len(decoded)
+    return _from_pairs(pairs)
 
 
 def _from_pairs(pairs: Iterable[tuple[Any, Any]]) -> list[TokenLogprob]:
@@ -158,22 +187,27 @@ def span_confidence(tokens: Sequence[TokenLogprob], span: tuple[int, int] | None
     """q over the tokens overlapping ``span`` (all tokens when span is None).
 
     A token counts when its characters overlap the span and it is not pure
-    whitespace. The mean is taken in float64.
+    whitespace; sentinel log-probs (below :data:`LOGPROB_FLOOR`, -inf, NaN)
+    are left out and counted in ``n_dropped``. The mean is taken in float64.
     """
     if not tokens:
         return Confidence.unavailable()
     chosen = []
+    dropped = 0
     for tok in tokens:
         end = tok.offset + len(tok.token)
         if span is not None and (end <= span[0] or tok.offset >= span[1]):
             continue
         if not tok.token.strip() and span is not None:
             continue
+        if not tok.logprob >= LOGPROB_FLOOR:  # also true for NaN
+            dropped += 1
+            continue
         chosen.append(tok.logprob)
     if not chosen:
-        return Confidence.unavailable()
+        return Confidence(q=None, mean_logprob=None, n_tokens=0, source="unavailable", n_dropped=dropped)
     mean = math.fsum(chosen) / len(chosen)
-    return Confidence(q=math.exp(mean), mean_logprob=mean, n_tokens=len(chosen), source="logprobs")
+    return Confidence(q=math.exp(mean), mean_logprob=mean, n_tokens=len(chosen), source="logprobs", n_dropped=dropped)
 
 
 def field_confidence(raw_logprobs: Any, value: str, marker: str | None = None) -> Confidence:

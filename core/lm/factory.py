@@ -17,12 +17,13 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
-os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")  # never fetch the price map at import
-
-from worldevolver.lm.local import DEFAULT_LOCAL_MODEL, PROVIDER, register_local_provider  # noqa: E402
-from worldevolver.lm.replay import CACHE_MODES, CacheMode, ReplayStore, install_replay_store  # noqa: E402
+# litellm's price map is never fetched: the package root (worldevolver/__init__.py), which runs
+# before this module, sets LITELLM_LOCAL_MODEL_COST_MAP.
+from worldevolver.lm.local import DEFAULT_LOCAL_MODEL, PROVIDER, register_local_provider
+from worldevolver.lm.replay import CACHE_MODES, CacheMode, ReplayStore, install_replay_store
 
 DEFAULT_MODEL = DEFAULT_LOCAL_MODEL
+DEFAULT_TIMEOUT_S = 30.0
 DEFAULT_CACHE_DIR = Path(os.environ.get("WORLDEVOLVER_CACHE", Path.home() / ".cache" / "worldevolver")) / "llm"
 
 
@@ -37,8 +38,12 @@ class LMConfig(BaseModel):
         top_p: nucleus mass (paper: 0.5).
         seed: sampling seed (paper: 42).
         max_tokens: completion budget per call.
-        timeout: seconds before a provider call is abandoned.
-        num_retries: retries on transient provider errors.
+        timeout: seconds before one attempt of an HTTP provider call is abandoned (default 30 s,
+            far above what the embedded-model-sized prompts here take on a served model; the
+            in-process ``local/`` provider takes none). A call makes at most ``num_retries + 1``
+            attempts. Not part of the record/replay key.
+        num_retries: retries of a transient failure (timeout, 429, 5xx, reset) or a refused
+            connection, with exponential backoff (see :mod:`worldevolver.lm.backbone`).
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -50,7 +55,7 @@ class LMConfig(BaseModel):
     top_p: float = 0.5
     seed: int = 42
     max_tokens: int = 256
-    timeout: float | None = 120.0
+    timeout: float | None = DEFAULT_TIMEOUT_S
     num_retries: int = 2
 
     @property
@@ -66,20 +71,31 @@ def make_lm(model: str | LMConfig = DEFAULT_MODEL, **overrides: Any):
         **overrides: any :class:`LMConfig` field (temperature, top_p, seed, api_base, …).
 
     Returns:
-        A ``dspy.LM`` on the litellm engine. Whether calls are recorded or replayed
-        is decided by :func:`configure_cache`, not here.
+        A :class:`~worldevolver.lm.backbone.BackboneLM` (a ``dspy.LM`` on the litellm
+        engine that adds ``top_logprobs`` where the provider needs it and drops
+        parameters the provider refuses; ``local/`` requests pass unchanged).
+        Whether calls are recorded or replayed is decided by :func:`configure_cache`.
 
     Raises:
-        ValueError: for a ``hosted_vllm/`` model without ``api_base`` or an empty model string.
+        ValueError: for a ``hosted_vllm/`` model without ``api_base``, an empty model string, an
+            unknown ``local/`` model or a timeout that is not positive.
     """
-    import dspy
+    from worldevolver.lm.backbone import BackboneLM
 
     config = model.model_copy(update=overrides) if isinstance(model, LMConfig) else LMConfig(model=model, **overrides)
     if not config.model or config.model.endswith("/"):
         raise ValueError(f"model string {config.model!r} names no model")
     if config.model.startswith("hosted_vllm/") and not config.api_base:
         raise ValueError("hosted_vllm/ models need api_base (the vLLM server URL, e.g. http://localhost:8000/v1)")
+    if config.timeout is not None and not config.timeout > 0:
+        raise ValueError(f"timeout must be a positive number of seconds, not {config.timeout!r}")
     if config.is_local:
+        from worldevolver.lm.llama_engine import LOCAL_MODELS
+
+        name = config.model.split("/", 1)[1]
+        if name not in LOCAL_MODELS:
+            known = ", ".join(f"{PROVIDER}/{k}" for k in sorted(LOCAL_MODELS))
+            raise ValueError(f"unknown local model {config.model!r}; known: {known}")
         register_local_provider()
     kwargs: dict[str, Any] = {
         "temperature": config.temperature,
@@ -93,7 +109,7 @@ def make_lm(model: str | LMConfig = DEFAULT_MODEL, **overrides: Any):
         kwargs["api_key"] = config.api_key
     if config.timeout is not None and not config.is_local:
         kwargs["timeout"] = config.timeout
-    lm = dspy.LM(config.model, engine="litellm", cache=True, num_retries=config.num_retries, **kwargs)
+    lm = BackboneLM(config.model, engine="litellm", cache=True, num_retries=config.num_retries, **kwargs)
     lm.worldevolver_config = config
     return lm
 
