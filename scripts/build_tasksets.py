@@ -12,42 +12,30 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
 
-from tqdm import tqdm
+from worldevolver.evals.datasets.tasksets import PlanningTask, replay_tasks, save_taskset
+from worldevolver.evals.envs.alfworld import tasks as alfworld_tasks
+from worldevolver.evals.envs.registry import get_spec
+from worldevolver.evals.envs.scienceworld import tasks as scienceworld_tasks
 
-from worldevolver.evals.datasets.tasksets import (
-    PlanningTask,
-    label_tasks,
-    save_taskset,
-    scienceworld_test_ids,
-)
-from worldevolver.evals.envs.expert import replay_expert
-from worldevolver.evals.envs.registry import get_env
+# Which tasks each environment's planning set holds.
+TASK_IDS: dict[str, Callable[[object], list[str]]] = {
+    "alfworld": alfworld_tasks.taskset_ids,
+    "scienceworld": scienceworld_tasks.taskset_ids,
+}
 
 
-def build(env_name: str, set_name: str, ids_of) -> list[PlanningTask]:
-    """Replay each task's expert plan and label difficulty over the set."""
-    # ScienceWorld: the longest gold path (inclined-plane-friction-named-surfaces) is 763 steps.
-    kwargs = {"step_limit": 2000} if env_name == "scienceworld" else {}
-    with get_env(env_name, **kwargs) as env:
-        rows = []
-        for tid in tqdm(ids_of(env), desc=set_name):
-            rep = replay_expert(env, tid)
-            goal = rep.goal if env_name == "scienceworld" else rep.goal or None
-            rows.append(
-                {
-                    "id": tid,
-                    "task_type": rep.task_type,
-                    "goal": goal,
-                    "plan_length": rep.plan_length,
-                    "expert_won": rep.won,
-                }
-            )
-    tasks = label_tasks(env_name, rows)
-    path = save_taskset(set_name, tasks)
+def build(env_name: str) -> list[PlanningTask]:
+    """Replay each task's expert plan, label difficulty over the set and write it."""
+    spec = get_spec(env_name)
+    # The builder's simulator: ScienceWorld's longest gold path is 763 steps, so a long step limit.
+    with spec.make(**spec.builder_kwargs) as env:
+        tasks = replay_tasks(env, spec.key, TASK_IDS[env_name](env), desc=spec.taskset)
+    path = save_taskset(spec.taskset, tasks)
     failed = [t.id for t in tasks if not t.expert_won]
     print(
-        f"{set_name}: {len(tasks) - len(failed)}/{len(tasks)} expert plans won; "
+        f"{spec.taskset}: {len(tasks) - len(failed)}/{len(tasks)} expert plans won; "
         f"failed: {failed}; wrote {path}"
     )
     return tasks
@@ -56,13 +44,12 @@ def build(env_name: str, set_name: str, ids_of) -> list[PlanningTask]:
 def main() -> None:
     """Command-line entry point."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--only", choices=("alfworld", "scienceworld"))
+    parser.add_argument("--only", choices=tuple(TASK_IDS))
     args = parser.parse_args()
     t0 = time.perf_counter()
-    if args.only in (None, "alfworld"):
-        build("alfworld", "alfworld_valid_unseen", lambda env: env.list_tasks("valid_unseen"))
-    if args.only in (None, "scienceworld"):
-        build("scienceworld", "scienceworld_test90", scienceworld_test_ids)
+    for env_name in TASK_IDS:
+        if args.only in (None, env_name):
+            build(env_name)
     print(f"done in {time.perf_counter() - t0:.0f} s")
 
 

@@ -20,8 +20,10 @@ import lzma
 import tarfile
 from pathlib import Path
 
+from worldevolver.evals.envs.alfworld.data import ARCHIVE_NAME, GAME_FILE, MANIFEST_NAME, TRAJ_FILE
+
 SPLITS = ("valid_unseen", "valid_seen", "train")
-MEMBERS = ("game.tw-pddl", "traj_data.json")
+MEMBERS = (GAME_FILE, TRAJ_FILE)
 
 
 def collect(src: Path) -> dict[str, list[str]]:
@@ -51,7 +53,7 @@ def pack(src: Path, out_dir: Path) -> dict:
     """Write the archive and manifest; return the manifest."""
     groups = collect(src)
     rels = sorted({rel for group in groups.values() for rel in group})
-    archive = out_dir / "alfworld_games.tar.xz"
+    archive = out_dir / ARCHIVE_NAME
     out_dir.mkdir(parents=True, exist_ok=True)
     files: dict[str, str] = {}
     with (
@@ -68,7 +70,7 @@ def pack(src: Path, out_dir: Path) -> dict:
         "splits": {split: (len(group) - 1) // len(MEMBERS) for split, group in groups.items()},
         "files": files,
     }
-    (out_dir / "alfworld_games.manifest.json").write_text(
+    (out_dir / MANIFEST_NAME).write_text(
         json.dumps(manifest, indent=1, sort_keys=True) + "\n"
     )
     return manifest

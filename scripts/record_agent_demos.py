@@ -2,7 +2,7 @@
 
 Plays the expert plan of a few ALFWorld ``train`` games and ScienceWorld ``train``
 variations (never an evaluation task) and stores each real (action, observation) turn in
-``evals/data/agent_demos_<env>.json``. ScienceWorld runs with the AgentBoard
+the file its spec names (``demos_file``, under ``evals/data/``). ScienceWorld runs with the AgentBoard
 simplifications the planning evaluation uses.
 
     python scripts/record_agent_demos.py
@@ -14,7 +14,8 @@ import argparse
 import json
 from pathlib import Path
 
-from worldevolver.evals.envs import get_env
+from worldevolver.evals.envs.alfworld.commands import task_type_from_path
+from worldevolver.evals.envs.registry import get_env, get_spec
 
 DATA = Path(__file__).resolve().parents[1] / "evals" / "data"
 # Short, successful training tasks of distinct types (chosen by plan length, see --list).
@@ -37,8 +38,6 @@ def play(env, task: str, max_steps: int = 40) -> dict:
 
 
 def record_alfworld(per_type: int = 1) -> list[dict]:
-    from worldevolver.evals.envs.alfworld_commands import task_type_from_path
-
     env = get_env("alfworld")
     demos = []
     for kind in ALFWORLD_TYPES:
@@ -76,7 +75,7 @@ def main() -> None:
         demos = recorder()
         payload = {"env": env_name, "source": "expert-plan replays of training tasks (scripts/record_agent_demos.py)",
                    "split": "train", "demos": demos}
-        path = DATA / f"agent_demos_{env_name}.json"
+        path = DATA / get_spec(env_name).demos_file
         path.write_text(json.dumps(payload, indent=1, ensure_ascii=False) + "\n")
         print(f"{path}: {len(demos)} demos, {[d['task_id'] for d in demos]}")
 

@@ -1,10 +1,12 @@
-"""Agent-policy signatures (ReAct, ReflAct) with the paper's prompt texts, and their adapters.
+"""Agent-policy signatures (ReAct, ReflAct), the style-specific prompt texts, and their adapters.
 
-Each class docstring is the paper's agent prompt (Appendix, figures "Prompt Template for
-ReAct/ReflAct Agent (ALFWorld/ScienceWorld)"), word for word; the ReflAct figures say their
-action list "match[es] the ReAct prompt above", so the ReflAct texts repeat that block.
-The ALFWorld prompts keep the paper's ``put {obj} in/on {recep}`` wording; the
-environment layer rewrites it to the engine's ``move X to Y``.
+A signature's docstring is the agent's system prompt. The environment-specific part (what the
+world is, its action list) lives with each environment; this module holds the generic parts
+of the paper's agent prompts (Appendix, figures "Prompt Template for ReAct/ReflAct Agent"):
+the turn instruction and the response format of each style (:data:`REACT_TURN`,
+:data:`REACT_FORMAT`, :data:`REFLACT_TURN`, :data:`REFLACT_FORMAT`), joined with an
+environment's texts by :func:`compose_agent_prompt`. :func:`agent_signature` turns a style and
+a prompt into the signature (one class per distinct pair).
 
 Inputs: ``examples`` (in-context expert demonstrations), ``goal`` and ``trajectory`` (the
 interaction so far, rendered by :func:`worldevolver.programs.agents.render_trajectory`,
@@ -23,43 +25,15 @@ Two named layouts:
 
 from __future__ import annotations
 
+import functools
 import re
+from collections.abc import Sequence
 from typing import Any
 
 import dspy
 
-# ---- the paper's prompt texts ------------------------------------------------------------------------------------
+# ---- the paper's style-specific prompt texts ---------------------------------------------------------------------
 
-ALFWORLD_INTRO = (
-    "Your task is to interact with a virtual household simulator to accomplish a specific task. With each "
-    "interaction, you will receive an observation. Your role is to decide on an action based on the observation. "
-    "Please ensure that any objects ({obj}) and receptacles ({recep}) you mention in your response are present in "
-    "the observation provided."
-)
-ALFWORLD_ACTIONS = (
-    "Available actions:\n"
-    "take {obj} from {recep}\nput {obj} in/on {recep}\nopen {recep}\nclose {recep}\ntoggle {obj}/{recep}\n"
-    "clean {obj} using {recep}\ncool {obj} using {recep}\nheat {obj} using {recep}\ninventory\n"
-    "examine {recep}/{obj}\ngo to {recep}"
-)
-ALFWORLD_ONE_LINE = (
-    'Return exactly one line. Do not begin with a newline, blank line, space, markdown, or any text before "{label}:" '
-    'or "Action:".'
-)
-SCIENCEWORLD_INTRO = (
-    "You are an agent in a virtual science school environment, tasked to interact with various elements."
-)
-SCIENCEWORLD_COMMANDS = (
-    "Available commands:\n"
-    "Manipulation: open/close {OBJ}, pick up {OBJ}, put down {OBJ}, move {OBJ} to {OBJ}, pour {OBJ} into {OBJ}, "
-    "dunk {OBJ} into {OBJ}, mix {OBJ}.\n"
-    "Inspection: look around, look at {OBJ}, look in {OBJ}, read {OBJ}.\n"
-    "Device Operations: activate {OBJ}, deactivate {OBJ}, use {OBJ} [on {OBJ}].\n"
-    "Movement: go to {LOC}.\n"
-    "Miscellaneous: eat {OBJ}, flush {OBJ}, focus on {OBJ}, wait [DURATION].\n"
-    "Information: task, inventory.\n"
-    "where {OBJ} is an object, {LOC} a location, and [DURATION] a specified time."
-)
 REACT_TURN = (
     "For each of your turns, you will be given the observation of the last turn. You should first think about what "
     "to do, and then output the action for this turn."
@@ -70,20 +44,22 @@ REFLACT_TURN = (
 )
 REACT_FORMAT = "Response format:\nThought: <your thought>\nAction: <your next action>"
 REFLACT_FORMAT = "Response format:\nReflection: <your reflection>\nAction: <your next action>"
-
-
-def _prompt(*parts: str) -> str:
-    return "\n\n".join(parts)
-
-
-PROMPTS: dict[tuple[str, str], str] = {
-    ("react", "alfworld"): _prompt(ALFWORLD_INTRO, ALFWORLD_ACTIONS, REACT_TURN, REACT_FORMAT,
-                                   ALFWORLD_ONE_LINE.format(label="Thought")),
-    ("reflact", "alfworld"): _prompt(ALFWORLD_INTRO, ALFWORLD_ACTIONS, REFLACT_TURN, REFLACT_FORMAT,
-                                     ALFWORLD_ONE_LINE.format(label="Reflection")),
-    ("react", "scienceworld"): _prompt(SCIENCEWORLD_INTRO, SCIENCEWORLD_COMMANDS, REACT_TURN, REACT_FORMAT),
-    ("reflact", "scienceworld"): _prompt(SCIENCEWORLD_INTRO, SCIENCEWORLD_COMMANDS, REFLACT_TURN, REFLACT_FORMAT),
+STYLE_TEXTS: dict[str, tuple[str, str]] = {
+    "react": (REACT_TURN, REACT_FORMAT),
+    "reflact": (REFLACT_TURN, REFLACT_FORMAT),
 }
+"""Agent style -> (turn instruction, response format)."""
+
+
+def compose_agent_prompt(style: str, head: Sequence[str], tail: Sequence[str] = ()) -> str:
+    """The system prompt of ``style``: ``head`` (intro, action list), the style's turn and format texts, ``tail``.
+
+    Raises:
+        KeyError: unknown style.
+    """
+    if style not in STYLE_TEXTS:
+        raise KeyError(f"no agent style {style!r}; known: {', '.join(STYLE_TEXTS)}")
+    return "\n\n".join((*head, *STYLE_TEXTS[style], *tail))
 
 
 def _examples():
@@ -103,7 +79,7 @@ def _action():
 
 
 class ReActStep(dspy.Signature):
-    __doc__ = PROMPTS[("react", "alfworld")]
+    """Think about what to do next, then act (the environment's prompt replaces this text)."""
 
     examples: str = _examples()
     goal: str = _goal()
@@ -113,7 +89,7 @@ class ReActStep(dspy.Signature):
 
 
 class ReflActStep(dspy.Signature):
-    __doc__ = PROMPTS[("reflact", "alfworld")]
+    """Reflect on the state in relation to the goal, then act (the environment's prompt replaces this text)."""
 
     examples: str = _examples()
     goal: str = _goal()
@@ -123,28 +99,27 @@ class ReflActStep(dspy.Signature):
     action: str = _action()
 
 
-class ReActStepScienceWorld(ReActStep):
-    __doc__ = PROMPTS[("react", "scienceworld")]
+AGENT_STEPS: dict[str, type[dspy.Signature]] = {"react": ReActStep, "reflact": ReflActStep}
 
 
-class ReflActStepScienceWorld(ReflActStep):
-    __doc__ = PROMPTS[("reflact", "scienceworld")]
+def agent_signature(style: str, instructions: str) -> type[dspy.Signature]:
+    """The signature of ``style`` (react, reflact) with ``instructions`` as its system prompt.
+
+    The same (style, instructions) pair always gives the same class.
+
+    Raises:
+        KeyError: unknown style.
+    """
+    key = style.lower()
+    if key not in AGENT_STEPS:
+        raise KeyError(f"no agent signature for style {style!r}; known: {', '.join(AGENT_STEPS)}")
+    return _signature(key, instructions)
 
 
-AGENT_SIGNATURES: dict[tuple[str, str], type[dspy.Signature]] = {
-    ("react", "alfworld"): ReActStep,
-    ("reflact", "alfworld"): ReflActStep,
-    ("react", "scienceworld"): ReActStepScienceWorld,
-    ("reflact", "scienceworld"): ReflActStepScienceWorld,
-}
-
-
-def agent_signature(style: str, env: str) -> type[dspy.Signature]:
-    """The signature of ``style`` (react, reflact) on ``env`` (alfworld, scienceworld)."""
-    key = (style.lower(), env.lower())
-    if key not in AGENT_SIGNATURES:
-        raise KeyError(f"no agent signature for {key}; known: {sorted(AGENT_SIGNATURES)}")
-    return AGENT_SIGNATURES[key]
+@functools.cache
+def _signature(style: str, instructions: str) -> type[dspy.Signature]:
+    base = AGENT_STEPS[style]
+    return type(base.__name__, (base,), {"__doc__": instructions, "__module__": __name__})
 
 
 # ---- lenient reply parsing ---------------------------------------------------------------------------------------

@@ -67,33 +67,27 @@ def test_offplan_replies_are_the_engines(tmp_path):
     assert {"malformed", "absent_object"} & kinds
 
 
-def test_cli_standalone_and_register(tmp_path, capsys):
+def _cli(argv):
+    parser = argparse.ArgumentParser()
+    cli_build.register(parser.add_subparsers(dest="cmd", required=True))
+    return parser.parse_args(argv)
+
+
+def test_cli_builds_and_registers(tmp_path, capsys):
     out = tmp_path / "a.json"
-    code = cli_build.main(
-        [
-            "build-transitions",
-            "--env",
-            "alfworld",
-            "--split",
-            "valid_unseen",
-            "--n",
-            "1",
-            "--seed",
-            "0",
-            "--out",
-            str(out),
-            "--no-progress",
-        ]
-    )
-    assert code == 0 and "transitions/s" in capsys.readouterr().out
+    args = _cli(["build-transitions", "--env", "alfworld", "--split", "valid_unseen", "--n", "1", "--seed", "0",
+                 "--out", str(out), "--no-progress"])
+    assert args.func(args) == 0 and "transitions/s" in capsys.readouterr().out
     loaded = load_word2world(out)
     assert len(loaded.trajectories) == 1 and not loaded.skipped
-    parser = argparse.ArgumentParser()
-    cli_build.register(parser.add_subparsers(dest="cmd"))
-    args = parser.parse_args(
-        ["build-transitions", "--env", "scienceworld", "--out", "x.json", "--off-plan-rate", "0.2"]
-    )
+    args = _cli(["build-transitions", "--env", "scienceworld", "--out", "x.json", "--off-plan-rate", "0.2"])
     assert args.func is cli_build.run and args.off_plan_rate == 0.2 and args.split is None
+
+
+def test_build_config_accepts_registered_envs_only():
+    assert BuildConfig(env="scienceworld", split="dev", n=1).env == "scienceworld"
+    with pytest.raises(ValueError, match="unknown environment 'nethack'; registered: alfworld, scienceworld"):
+        BuildConfig(env="nethack", split="dev", n=1)
 
 
 def test_typo_changes_the_verb():

@@ -7,8 +7,8 @@ import shutil
 
 import pytest
 
-from worldevolver.evals.envs import alfworld_data
-from worldevolver.evals.envs.alfworld_commands import TASK_TYPES
+from worldevolver.evals.envs.alfworld import data as alfworld_data
+from worldevolver.evals.envs.alfworld.commands import TASK_TYPES
 from worldevolver.evals.envs.errors import (
     DataRootError,
     EnvNotResetError,
@@ -81,6 +81,7 @@ def test_reset_fields_and_put_form(env):
     assert not start.observation.startswith("-=")
     assert start.admissible_actions and "look" in start.admissible_actions
     plan = env.expert_plan()
+    assert start.expert_plan == plan and not start.expert_replans
     for action in plan[:-1]:
         assert not env.step(action).done
     last = plan[-1]
@@ -107,10 +108,11 @@ def test_inventory_and_offplan_replies(env):
 def test_planner_expert(cache):
     with get_env("alfworld", expert="planner") as env:
         tid = env.list_tasks("valid_seen")[0]
-        env.reset(tid)
-        assert env.expert_plan()
+        start = env.reset(tid)
+        assert env.expert_plan() and start.expert_plan == env.expert_plan() and start.expert_replans
         for _ in range(30):
             result = env.step(env.expert_plan()[0])
+            assert result.expert_plan == env.expert_plan()
             if result.done:
                 break
         assert result.won

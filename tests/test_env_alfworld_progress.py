@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from worldevolver.evals.envs.alfworld_progress import flatten_goal, goal_progress, goal_sexpr, load_goal
+from worldevolver.evals.envs.alfworld.progress import flatten_goal, goal_progress, goal_sexpr, load_goal
 
 PICK_TWO = """(define (problem p) (:goal
     (and (exists (?r - receptacle) (exists (?o1 - object)

@@ -13,7 +13,7 @@ from worldevolver.evals.envs.errors import (
 )
 from worldevolver.evals.envs.expert import replay_expert
 from worldevolver.evals.envs.registry import get_env
-from worldevolver.evals.envs.scienceworld_env import ScienceWorldTextEnv
+from worldevolver.evals.envs.scienceworld.env import ScienceWorldTextEnv
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +41,7 @@ def test_reset_and_gold_path_wins(env):
 def test_step_fields(env):
     start = env.reset("use-thermometer:" + str(env.variations("use-thermometer", "dev")[0]))
     assert start.admissible_actions and start.observation
-    assert env.expert_plan()
+    assert env.expert_plan() and start.expert_plan == env.expert_plan() and not start.expert_replans
     assert env.inventory().startswith("In your inventory")
     result = env.step("xyzzy")
     assert result.observation == "No known action matches that input."

@@ -6,15 +6,12 @@ import statistics
 
 import pytest
 
-from worldevolver.evals.datasets.tasksets import (
-    compute_alfworld_valid_unseen,
-    label_difficulty,
-    load_taskset,
-    scienceworld_test_ids,
-)
-from worldevolver.evals.envs.alfworld_commands import TASK_TYPES
+from worldevolver.evals.datasets.tasksets import label_difficulty, load_taskset, taskset_names
+from worldevolver.evals.envs.alfworld.commands import TASK_TYPES
+from worldevolver.evals.envs.alfworld.tasks import compute_valid_unseen
 from worldevolver.evals.envs.errors import UnknownTaskError
-from worldevolver.evals.envs.registry import get_env
+from worldevolver.evals.envs.registry import ENVIRONMENTS, get_env
+from worldevolver.evals.envs.scienceworld.tasks import taskset_ids as scienceworld_test_ids
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -35,7 +32,7 @@ def test_alfworld_valid_unseen_set():
     assert all(t.expert_won for t in tasks)
     median = statistics.median(t.plan_length for t in tasks)
     assert all((t.difficulty == "easy") == (t.plan_length <= median) for t in tasks)
-    live = compute_alfworld_valid_unseen()
+    live = compute_valid_unseen()
     assert [(t.id, t.plan_length, t.difficulty) for t in live] == [
         (t.id, t.plan_length, t.difficulty) for t in tasks
     ]
@@ -58,5 +55,11 @@ def test_scienceworld_test90_set():
 
 
 def test_unknown_taskset():
-    with pytest.raises(UnknownTaskError):
+    with pytest.raises(UnknownTaskError, match="known: .*alfworld_valid_unseen"):
         load_taskset("webshop")
+
+
+def test_every_registered_taskset_is_shipped():
+    assert taskset_names() == sorted({spec.taskset for spec in ENVIRONMENTS.values()})
+    for name in taskset_names():
+        assert load_taskset(name)

@@ -1,37 +1,31 @@
 """Fixed planning task sets with a difficulty label from the expert plan length.
 
-* ``alfworld_valid_unseen``: ALFWorld's 134 ``valid_unseen`` games (AgentBoard's
-  out-of-distribution set); plan = the stored walkthrough.
-* ``scienceworld_test90``: 3 test variations per ScienceWorld task type (30 types),
-  sampled with ``random.Random(42)`` per task in task-name order; plan = the simulator's
-  gold action sequence without simplifications.
+Each environment names its planning set in its spec (:attr:`EnvSpec.taskset
+<worldevolver.evals.envs.spec.EnvSpec.taskset>`); the set is shipped precomputed as
+``evals/data/<name>_tasks.json``. Which tasks a set holds is the environment's business (e.g.
+:mod:`worldevolver.evals.envs.alfworld.tasks`, :mod:`worldevolver.evals.envs.scienceworld.tasks`);
+:func:`replay_tasks` replays every expert plan of such a list, records whether it won and labels
+the difficulty (``scripts/build_tasksets.py`` writes the shipped files with it).
 
 Difficulty: ``"easy"`` if the plan length is at most the median plan length of its set,
-else ``"hard"`` (:func:`label_difficulty`). Both sets are shipped precomputed in
-``evals/data/*_tasks.json`` (made by ``scripts/build_tasksets.py``, which also replays
-every expert plan and stores whether it won); ``compute_*`` rebuild them live.
+else ``"hard"`` (:func:`label_difficulty`).
 """
 
 from __future__ import annotations
 
 import json
-import random
 import statistics
+from collections.abc import Iterable
 from importlib import resources
 from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field
+from tqdm import tqdm
 
-from worldevolver.evals.envs.alfworld_commands import task_type_from_path
-from worldevolver.evals.envs.alfworld_data import AlfworldGames, resolve_games
+from worldevolver.evals.envs.base import TextEnv
 from worldevolver.evals.envs.errors import UnknownTaskError
-
-SCIENCEWORLD_SEED = 42
-SCIENCEWORLD_PER_TASK = 3
-TASKSET_FILES = {
-    "alfworld_valid_unseen": "alfworld_valid_unseen_tasks.json",
-    "scienceworld_test90": "scienceworld_test90_tasks.json",
-}
+from worldevolver.evals.envs.expert import replay_expert
+from worldevolver.evals.envs.registry import ENVIRONMENTS
 
 
 class PlanningTask(BaseModel):
@@ -62,63 +56,42 @@ def label_tasks(env: str, rows: list[dict]) -> list[PlanningTask]:
     return [PlanningTask(env=env, difficulty=lab, **r) for r, lab in zip(rows, labels, strict=True)]
 
 
-def compute_alfworld_valid_unseen(games: AlfworldGames | None = None) -> list[PlanningTask]:
-    """The 134 ``valid_unseen`` games, plan lengths read from the stored walkthroughs."""
-    games = games or resolve_games()
+def replay_tasks(env: TextEnv, env_name: str, ids: Iterable[str], desc: str | None = None,
+                 progress: bool = True) -> list[PlanningTask]:
+    """Replay the expert plan of every task in ``ids`` on ``env``; the labelled set (goal, plan length, won)."""
     rows = []
-    for tid in games.task_ids("valid_unseen"):
-        walkthrough = json.loads(games.game_file(tid).read_text()).get("walkthrough") or []
-        rows.append({"id": tid, "task_type": task_type_from_path(tid), "plan_length": len(walkthrough)})
-    return label_tasks("alfworld", rows)
+    for tid in tqdm(list(ids), desc=desc or env_name, disable=not progress):
+        rep = replay_expert(env, tid)
+        rows.append({"id": tid, "task_type": rep.task_type, "goal": rep.goal or None,
+                     "plan_length": rep.plan_length, "expert_won": rep.won})
+    return label_tasks(env_name, rows)
 
 
-def scienceworld_test_ids(
-    env: object, per_task: int = SCIENCEWORLD_PER_TASK, seed: int = SCIENCEWORLD_SEED
-) -> list[str]:
-    """``per_task`` test variations of every task, fixed by ``seed``.
+def taskset_names() -> list[str]:
+    """The planning sets of the registered environments."""
+    return sorted({spec.taskset for spec in ENVIRONMENTS.values()})
 
-    Args:
-        env: a :class:`~worldevolver.evals.envs.scienceworld_env.ScienceWorldTextEnv`.
+
+def taskset_path(name: str) -> Path:
+    """The shipped file of task set ``name``.
+
+    Raises:
+        UnknownTaskError: no registered environment names this set.
     """
-    rng = random.Random(seed)
-    ids = []
-    for name in env.task_names():  # type: ignore[attr-defined]
-        chosen = sorted(rng.sample(env.variations(name, "test"), per_task))  # type: ignore[attr-defined]
-        ids.extend(f"{name}:{v}" for v in chosen)
-    return ids
-
-
-def compute_scienceworld_test90(env: object, ids: list[str] | None = None) -> list[PlanningTask]:
-    """Reset each variation once (gold path on) to get goal and plan length; no replay."""
-    rows = []
-    for tid in ids or scienceworld_test_ids(env):
-        start = env.reset(tid)  # type: ignore[attr-defined]
-        rows.append(
-            {
-                "id": tid,
-                "task_type": start.task_type,
-                "goal": start.goal,
-                "plan_length": len(env.expert_plan()),
-            }  # type: ignore[attr-defined]
-        )
-    return label_tasks("scienceworld", rows)
-
-
-def _data_path(name: str) -> Path:
-    if name not in TASKSET_FILES:
-        raise UnknownTaskError(f"unknown task set {name!r}; known: {', '.join(TASKSET_FILES)}")
-    return Path(str(resources.files("worldevolver.evals").joinpath("data", TASKSET_FILES[name])))
+    if name not in taskset_names():
+        raise UnknownTaskError(f"unknown task set {name!r}; known: {', '.join(taskset_names())}")
+    return Path(str(resources.files("worldevolver.evals").joinpath("data", f"{name}_tasks.json")))
 
 
 def load_taskset(name: str) -> list[PlanningTask]:
-    """A shipped task set: ``"alfworld_valid_unseen"`` or ``"scienceworld_test90"``."""
-    data = json.loads(_data_path(name).read_text())
+    """A shipped task set by name (e.g. ``"alfworld_valid_unseen"``)."""
+    data = json.loads(taskset_path(name).read_text())
     return [PlanningTask(**row) for row in data["tasks"]]
 
 
 def save_taskset(name: str, tasks: list[PlanningTask], path: Path | None = None) -> Path:
     """Write a task set (with its median threshold) as shipped JSON."""
-    path = path or _data_path(name)
+    path = path or taskset_path(name)
     median, _ = label_difficulty([t.plan_length for t in tasks])
     payload = {
         "name": name,

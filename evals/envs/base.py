@@ -10,6 +10,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from worldevolver.evals.envs.errors import InvalidActionError
 
 MAX_ACTION_CHARS = 300
+REJECTIONS = ("Nothing happens.", "No known action matches that input.", "Unknown action.", "Ambiguous request")
+"""Observation prefixes with which ALFWorld or ScienceWorld refuses an action (both specs use the whole list)."""
 
 
 class EnvReset(BaseModel):
@@ -23,6 +25,8 @@ class EnvReset(BaseModel):
     goal: str
     observation: str
     admissible_actions: list[str] = Field(default_factory=list)
+    expert_plan: list[str] = Field(default_factory=list, description="the expert's plan from the start state")
+    expert_replans: bool = Field(False, description="each step's reply carries a fresh plan from its state")
 
 
 class EnvStep(BaseModel):
@@ -37,6 +41,7 @@ class EnvStep(BaseModel):
     done: bool
     won: bool
     admissible_actions: list[str] = Field(default_factory=list)
+    expert_plan: list[str] | None = Field(None, description="a fresh expert plan from this state (re-planning envs)")
 
 
 def validate_action(action: object) -> str:
@@ -79,10 +84,6 @@ class TextEnv(ABC):
     @abstractmethod
     def admissible_actions(self) -> list[str]:
         """Actions the simulator accepts in the current state."""
-
-    @abstractmethod
-    def inventory(self) -> str:
-        """The agent's inventory as text, without spending a step."""
 
     @abstractmethod
     def expert_plan(self) -> list[str]:

@@ -144,6 +144,7 @@ class ScienceWorldTextEnv(TextEnv):
             goal=str(self._sim.get_task_description()),
             observation=str(observation),
             admissible_actions=list(self._valid),
+            expert_plan=list(self._gold),
         )
 
     def _require_episode(self) -> None:

@@ -1,10 +1,10 @@
 """ALFWorld behind :class:`TextEnv`, on TextWorld's PDDL engine and the real game files.
 
 Task ids are trial folders relative to the game root (see
-:class:`~worldevolver.evals.envs.alfworld_data.AlfworldGames`). Progress (``score``) is
+:class:`~worldevolver.evals.envs.alfworld.data.AlfworldGames`). Progress (``score``) is
 by default the fraction of the PDDL goal's state conditions that hold, maximised over
 the objects that could fulfil the goal
-(:mod:`~worldevolver.evals.envs.alfworld_progress`; it can start above 0 when some
+(:mod:`~worldevolver.evals.envs.alfworld.progress`; it can start above 0 when some
 candidate already meets a condition, and it is 1.0 exactly when the game is won). With
 ``progress="binary"``, or for a goal that cannot be scored, it is 1.0 on a win, else 0.0.
 """
@@ -12,35 +12,25 @@ candidate already meets a condition, and it is 1.0 exactly when the game is won)
 from __future__ import annotations
 
 import json
-from pathlib import Path
 from typing import Any
 
-from worldevolver.evals.envs.alfworld_commands import (
-    goal_from_observation,
-    task_type_from_path,
-    to_engine_command,
-)
-from worldevolver.evals.envs.alfworld_data import AlfworldGames, resolve_games
-from worldevolver.evals.envs.alfworld_progress import FlatGoal, goal_progress, load_goal
+from worldevolver.evals.envs.alfworld.commands import goal_from_observation, task_type_from_path, to_engine_command
+from worldevolver.evals.envs.alfworld.data import AlfworldGames, resolve_games
+from worldevolver.evals.envs.alfworld.progress import FlatGoal, goal_progress, load_goal
 from worldevolver.evals.envs.base import EnvReset, EnvStep, TextEnv, validate_action
 from worldevolver.evals.envs.errors import EnvNotResetError
+from worldevolver.memory.parsers.alfworld import BANNER
 
 EXPERTS = ("walkthrough", "planner")
 PROGRESS_MODES = ("goal", "binary")
 _BOOKKEEPING = frozenset({"checked", "not_atlocation"})
-_BANNER = "-= Welcome to TextWorld, ALFRED! =-"
-
-
-def alfworld_data_root() -> Path:
-    """The folder the games are played from (extracting the packaged archive if needed)."""
-    return resolve_games().root
 
 
 def strip_banner(feedback: str) -> str:
     """Drop the TextWorld welcome banner from the first observation (as ReAct does)."""
     text = feedback.strip()
-    if text.startswith(_BANNER):
-        text = text[len(_BANNER) :].strip()
+    if text.startswith(BANNER):
+        text = text[len(BANNER) :].strip()
     return text
 
 
@@ -118,6 +108,8 @@ class AlfWorldEnv(TextEnv):
             goal=goal_from_observation(observation),
             observation=observation,
             admissible_actions=self.admissible_actions(),
+            expert_plan=self.expert_plan(),
+            expert_replans=self.expert == "planner",
         )
 
     def _require_episode(self) -> None:
@@ -138,6 +130,7 @@ class AlfWorldEnv(TextEnv):
             done=bool(done),
             won=won,
             admissible_actions=self.admissible_actions(),
+            expert_plan=self.expert_plan() if self.expert == "planner" else None,
         )
 
     def progress(self) -> float:
