@@ -1,23 +1,9 @@
-"""World-model programs and agents (``dspy.Module`` s), registered by name."""
+"""World-model programs and agents (``dspy.Module`` s).
 
-from worldevolver.programs.base import (
-    Foresight,
-    Query,
-    UpdateReport,
-    WorldModelConfig,
-    WorldModelProgram,
-    list_world_models,
-    register_world_model,
-    world_model_class,
-)
+``methods.METHODS`` is the table of world-model methods and ``agents.AGENTS`` the table of agents;
+``methods.build_world_model`` builds a method under a preset.
+"""
 
-__all__ = [
-    "Foresight",
-    "Query",
-    "UpdateReport",
-    "WorldModelConfig",
-    "WorldModelProgram",
-    "list_world_models",
-    "register_world_model",
-    "world_model_class",
-]
+from worldevolver.programs.base import Foresight, Grounding, Query, UpdateReport, WorldModelConfig, WorldModelProgram
+
+__all__ = ["Foresight", "Grounding", "Query", "UpdateReport", "WorldModelConfig", "WorldModelProgram"]

@@ -1,12 +1,15 @@
 """Agent policies for planning, registered by name: ``react``, ``reflact`` (LLM) and ``expert`` (scripted).
 
-Every agent implements :meth:`Agent.begin` (episode start) and :meth:`Agent.act`
-(``AgentView`` + optional foresight line -> :class:`AgentDecision`); the planning loop
-(:mod:`worldevolver.programs.planning`) owns the environment and the world model.
+Algorithm 1's two roles are two methods: :meth:`Agent.propose` drafts an action from the
+:class:`AgentView`; :meth:`Agent.revise` receives the draft and the world model's
+:class:`~worldevolver.programs.base.Foresight` and returns the final action (by default the
+draft). :meth:`Agent.begin` is called once per episode. The planning loop
+(:mod:`worldevolver.programs.planning`) owns the environment and the world model; agents never
+see the simulator — the expert reads its plan and the admissible actions from the view.
 
-LLM agents see the paper's prompt (:mod:`worldevolver.signatures.agents`), in-context
-examples from real expert runs of *training* games (``evals/data/agent_demos_*.json``,
-made by ``scripts/record_agent_demos.py``; demonstrations show ``Action:`` /
+LLM agents see the environment's prompt (injected as ``instructions``; the texts live with each
+environment under ``evals/envs/``), in-context examples from real expert runs of *training*
+games (injected as ``demos``; demonstrations show ``Action:`` /
 ``Observation:`` turns, no thoughts, because the expert has none), and the interaction so
 far. History truncation: the first observation (room and task) is always kept; the most
 recent turns are kept while their approximate size (whitespace words × 1.3) fits
@@ -17,25 +20,21 @@ way by ``demo_token_budget`` (default 1,500): whole demos first, then a demo's t
 
 from __future__ import annotations
 
-import json
 import random
-import time
-from importlib import resources
 from typing import Any, ClassVar
 
 import dspy
 from pydantic import BaseModel, Field
 
-from worldevolver.lm.calls import usage_of
-from worldevolver.memory.semantic import approx_tokens
-from worldevolver.programs.base import FATAL_ERRORS
-from worldevolver.registry import Registry
+from worldevolver.lm.replay import FATAL_ERRORS
+from worldevolver.lm.usage import Usage, measure_usage
+from worldevolver.programs.base import Foresight
 from worldevolver.signatures.agents import agent_signature, get_agent_adapter
+from worldevolver.text import approx_tokens
 
 CHECK_VALID_ACTIONS = "check valid actions"
 FORESIGHT_TEMPLATE = 'Foresight: if you take "{action}", the world model predicts: {prediction}'
 OMITTED_TEMPLATE = "[... {n} earlier turns omitted ...]"
-DEMO_FILES = {"alfworld": "agent_demos_alfworld.json", "scienceworld": "agent_demos_scienceworld.json"}
 
 
 def render_foresight(action: str, prediction: str) -> str:
@@ -54,7 +53,11 @@ class Turn(BaseModel):
 
 
 class AgentView(BaseModel):
-    """What the policy conditions on: s_t = goal, first observation and the turns so far."""
+    """What the policy conditions on: s_t = goal, first observation and the turns so far.
+
+    ``admissible_actions`` and ``expert_plan`` are what the environment last reported (the scripted
+    expert reads them; the LLM agents' prompts do not show them).
+    """
 
     env: str
     task_id: str = ""
@@ -62,6 +65,9 @@ class AgentView(BaseModel):
     goal: str
     initial_observation: str
     turns: list[Turn] = Field(default_factory=list)
+    admissible_actions: list[str] = Field(default_factory=list)
+    expert_plan: list[str] = Field(default_factory=list)
+    expert_replans: bool = False
 
     @property
     def observation(self) -> str:
@@ -77,16 +83,12 @@ class AgentDecision(BaseModel):
     raw_reply: str = ""
     failed: bool = False
     failure: str | None = None
-    llm_calls: int = 0
-    prompt_tokens: int = 0
-    completion_tokens: int = 0
-    latency_s: float = 0.0
+    usage: Usage = Field(default_factory=Usage)
 
 
 class Agent(dspy.Module):
-    """Base class of every policy."""
+    """Base class of every policy: :meth:`propose` drafts, :meth:`revise` decides after foresight."""
 
-    name: ClassVar[str] = ""
     uses_llm: ClassVar[bool] = True
 
     def __init__(self) -> None:
@@ -98,35 +100,19 @@ class Agent(dspy.Module):
         """Sampling of the next episode (trial i: seed 42 + i)."""
         self.temperature, self.seed = temperature, seed
 
-    def begin(self, env: Any, start: Any) -> None:
-        """Called after ``env.reset``; ``start`` is the :class:`EnvReset`."""
+    def begin(self, view: AgentView) -> None:
+        """Called once per episode with the start view."""
 
-    def act(self, view: AgentView, foresight: str | None = None) -> AgentDecision:
+    def propose(self, view: AgentView) -> AgentDecision:
+        """Draft a0 ~ π(s_t)."""
         raise NotImplementedError
 
-    forward = act
-
-
-# ---- registry ----------------------------------------------------------------------------------------------------
-
-AGENTS: Registry[type[Agent]] = Registry("agent")
-register_agent = AGENTS.register
-list_agents = AGENTS.names
-agent_class = AGENTS.get
-
-
-def get_agent(name: str, **kwargs: Any) -> Agent:
-    """An agent instance by name (``kwargs`` go to its constructor)."""
-    return agent_class(name)(**kwargs)
+    def revise(self, view: AgentView, draft: AgentDecision, foresight: Foresight) -> AgentDecision:
+        """a1 ~ π(s_t, F_t) after a shown foresight (default: keep the draft)."""
+        return draft
 
 
 # ---- demonstrations and history ----------------------------------------------------------------------------------
-
-
-def load_demos(env: str) -> list[dict[str, Any]]:
-    """The shipped expert demonstrations of ``env`` (training games only)."""
-    path = resources.files("worldevolver.evals").joinpath("data", DEMO_FILES[env])
-    return list(json.loads(path.read_text())["demos"])
 
 
 def render_demo(demo: dict[str, Any], max_steps: int | None = None) -> str:
@@ -193,9 +179,9 @@ class LLMAgent(Agent):
 
     Args:
         lm: the backbone ``dspy.LM``.
-        env: ``alfworld`` or ``scienceworld`` (chooses the prompt and the demonstrations).
+        instructions: the environment's system prompt for this agent style.
+        demos: the environment's expert demonstrations (training tasks).
         layout: ``paper`` (the paper's prompt) or ``completion`` (base models; ends with ``Action:``).
-        demos: demonstrations (default: the shipped training-game demos of ``env``).
         n_demos: how many demonstrations to show (same task type first).
         history_token_budget: approximate token cap of the rendered interaction.
         demo_token_budget: approximate token cap of the demonstrations.
@@ -206,55 +192,62 @@ class LLMAgent(Agent):
     style: ClassVar[str] = "react"
     rationale_label: ClassVar[str] = "Thought"
 
-    def __init__(self, lm: Any = None, env: str = "alfworld", layout: str = "paper",
-                 demos: list[dict[str, Any]] | None = None, n_demos: int = 1, history_token_budget: int = 2000,
-                 demo_token_budget: int = 1500, max_tokens: int = 128, top_p: float = 0.5):
+    def __init__(self, lm: Any = None, *, instructions: str, demos: list[dict[str, Any]], layout: str = "paper",
+                 n_demos: int = 1, history_token_budget: int = 2000, demo_token_budget: int = 1500,
+                 max_tokens: int = 128, top_p: float = 0.5):
         super().__init__()
         self.lm = lm
-        self.env = env
         self.layout = layout
-        self.signature = agent_signature(self.style, env)
+        self.signature = agent_signature(self.style, instructions)
         self.predictor = dspy.Predict(self.signature)
         self.adapter = get_agent_adapter(layout)
-        self.demos = load_demos(env) if demos is None else demos
+        self.demos = demos
         self.n_demos = n_demos
         self.history_token_budget = history_token_budget
         self.demo_token_budget = demo_token_budget
         self.max_tokens = max_tokens
         self.top_p = top_p
-        self.rationale_field = next(n for n in self.signature.output_fields if n != "action")
+        self.rationale_field = "reflection" if self.style == "reflact" else "thought"
+        self.examples = ""
+
+    def begin(self, view: AgentView) -> None:
+        """Pick the demonstrations for this episode's task type, once."""
+        self.examples = select_demos(self.demos, view.task_type, self.n_demos, self.demo_token_budget)
 
     def inputs(self, view: AgentView, foresight: str | None) -> dict[str, str]:
         """The signature inputs for ``view`` (and the foresight line, on the second call)."""
         label = self.rationale_label if self.layout == "paper" else None
-        return {"examples": select_demos(self.demos, view.task_type, self.n_demos, self.demo_token_budget),
-                "goal": view.goal,
+        return {"examples": self.examples, "goal": view.goal,
                 "trajectory": render_trajectory(view, foresight, self.history_token_budget, label)}
 
-    def act(self, view: AgentView, foresight: str | None = None) -> AgentDecision:
+    def propose(self, view: AgentView) -> AgentDecision:
+        return self._decide(view, None)
+
+    def revise(self, view: AgentView, draft: AgentDecision, foresight: Foresight) -> AgentDecision:
+        return self._decide(view, render_foresight(draft.action, foresight.prediction))
+
+    def _decide(self, view: AgentView, foresight: str | None) -> AgentDecision:
         """One policy call; provider and parse errors become a failed decision, never an exception."""
-        start = time.perf_counter()
         config = {"temperature": self.temperature, "seed": self.seed, "top_p": self.top_p,
                   "max_tokens": self.max_tokens}
-        try:
-            with dspy.context(lm=self.lm, adapter=self.adapter):
-                pred = self.predictor(**self.inputs(view, foresight), config=config)
-        except FATAL_ERRORS:
-            raise
-        except Exception as exc:  # provider error or empty reply: a recorded failure step
-            return AgentDecision(action="", failed=True, failure=f"{type(exc).__name__}: {exc}"[:500], llm_calls=1,
-                                 raw_reply=str(getattr(exc, "lm_response", "") or "")[:2000],
-                                 latency_s=time.perf_counter() - start)
-        prompt_tokens, completion_tokens = usage_of(self.lm)
+        with measure_usage() as meter:
+            try:
+                with dspy.context(lm=self.lm, adapter=self.adapter):
+                    pred = self.predictor(**self.inputs(view, foresight), config=config)
+            except FATAL_ERRORS:
+                raise
+            except Exception as exc:  # provider error or empty reply: a recorded failure step
+                pred, failure = None, exc
+        if pred is None:
+            return AgentDecision(action="", failed=True, failure=f"{type(failure).__name__}: {failure}"[:500],
+                                 raw_reply=str(getattr(failure, "lm_response", "") or "")[:2000],
+                                 usage=meter.usage.model_copy(update={"llm_calls": 1}))
         action = (pred.get("action") or "").strip()
-        raw = str(pred.get("raw_reply") or "")
-        return AgentDecision(action=action, rationale=str(pred.get(self.rationale_field) or ""), raw_reply=raw[:2000],
-                             failed=not action, failure=None if action else "unparsable reply: no action found",
-                             llm_calls=1, prompt_tokens=prompt_tokens, completion_tokens=completion_tokens,
-                             latency_s=time.perf_counter() - start)
+        return AgentDecision(action=action, rationale=str(pred.get(self.rationale_field) or ""),
+                             raw_reply=str(pred.get("raw_reply") or "")[:2000], failed=not action,
+                             failure=None if action else "unparsable reply: no action found", usage=meter.usage)
 
 
-@register_agent("react")
 class ReActAgent(LLMAgent):
     """ReAct: ``Thought:`` then ``Action:``."""
 
@@ -262,7 +255,6 @@ class ReActAgent(LLMAgent):
     rationale_label = "Thought"
 
 
-@register_agent("reflact")
 class ReflActAgent(LLMAgent):
     """ReflAct: a one-sentence goal-state ``Reflection:`` then ``Action:``."""
 
@@ -273,59 +265,64 @@ class ReflActAgent(LLMAgent):
 # ---- the scripted expert -----------------------------------------------------------------------------------------
 
 
-@register_agent("expert")
 class ExpertPolicy(Agent):
     """The environment's expert plan, with a seeded random admissible action with probability ``p``.
 
-    Re-plans from ``env.expert_plan()`` every step where the simulator re-plans from the
-    current state (ALFWorld with ``expert="planner"``); otherwise follows the initial plan,
+    Re-plans every step where the environment re-plans from the current state (the view's
+    ``expert_replans``, e.g. ALFWorld's PDDL planner); otherwise follows the initial plan,
     advancing its cursor only when the planned action was taken (a random detour is not undone).
-    When the plan is exhausted it takes ``look`` (ALFWorld) / ``look around`` (ScienceWorld).
-    Randomness comes from ``random.Random(f"{seed}:{task_id}")``, reseeded at every episode start
-    (so tasks get independent draws and a rerun repeats them). The expert
-    ignores foresight: the second policy call of a step returns the draft unchanged.
+    When the plan is exhausted it takes ``look_action``. Randomness comes from
+    ``random.Random(f"{seed}:{task_id}")``, reseeded at every episode start (so tasks get
+    independent draws and a rerun repeats them). The expert ignores foresight (the default
+    :meth:`Agent.revise`).
     """
 
     uses_llm = False
 
-    def __init__(self, p: float = 0.0, seed: int = 42, **_: Any):
+    def __init__(self, p: float = 0.0, seed: int = 42, look_action: str = "look"):
         super().__init__()
         if not 0.0 <= p <= 1.0:
             raise ValueError(f"expert p must be in [0, 1], got {p}")
         self.p = p
         self.seed = seed
-        self.env: Any = None
+        self.look_action = look_action
         self.plan: list[str] = []
         self.cursor = 0
         self.rng = random.Random(seed)
-        self.replans = False
-        self._last: AgentDecision | None = None
 
-    def begin(self, env: Any, start: Any) -> None:
-        self.env = env
-        self.rng = random.Random(f"{self.seed}:{start.task_id}")
-        self.plan = list(env.expert_plan())
+    def begin(self, view: AgentView) -> None:
+        self.rng = random.Random(f"{self.seed}:{view.task_id}")
+        self.plan = list(view.expert_plan)
         self.cursor = 0
-        self.replans = getattr(env, "expert", None) == "planner"
-        self._last = None
 
-    def _planned(self) -> str | None:
-        if self.replans:
-            plan = self.env.expert_plan()
-            return plan[0] if plan else None
+    def _planned(self, view: AgentView) -> str | None:
+        if view.expert_replans:
+            return view.expert_plan[0] if view.expert_plan else None
         return self.plan[self.cursor] if self.cursor < len(self.plan) else None
 
-    def act(self, view: AgentView, foresight: str | None = None) -> AgentDecision:
-        if foresight is not None and self._last is not None:
-            return self._last.model_copy()
+    def propose(self, view: AgentView) -> AgentDecision:
         explore = self.rng.random() < self.p
-        planned = self._planned()
+        planned = self._planned(view)
         if explore:
-            choices = [a for a in self.env.admissible_actions() if a != CHECK_VALID_ACTIONS]
+            choices = [a for a in view.admissible_actions if a != CHECK_VALID_ACTIONS]
             action = self.rng.choice(choices) if choices else (planned or "look")
         else:
-            action = planned or ("look around" if view.env == "scienceworld" else "look")
-        if not self.replans and planned is not None and action == planned:
+            action = planned or self.look_action
+        if not view.expert_replans and planned is not None and action == planned:
             self.cursor += 1
-        self._last = AgentDecision(action=action, rationale="random admissible action" if explore else "expert plan")
-        return self._last.model_copy()
+        return AgentDecision(action=action, rationale="random admissible action" if explore else "expert plan")
+
+
+AGENTS: dict[str, type[Agent]] = {"react": ReActAgent, "reflact": ReflActAgent, "expert": ExpertPolicy}
+
+
+def list_agents() -> list[str]:
+    """Every agent name, sorted."""
+    return sorted(AGENTS)
+
+
+def agent_class(name: str) -> type[Agent]:
+    """The agent class of ``name`` (KeyError listing the known names)."""
+    if name not in AGENTS:
+        raise KeyError(f"unknown agent {name!r}; registered: {', '.join(list_agents())}")
+    return AGENTS[name]

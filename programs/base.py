@@ -1,62 +1,55 @@
-"""The shared interface of every world-model program, its typed records, and the registry.
+"""The records every world model speaks in, and the base program that composes grounding sources.
 
-A world model is a ``dspy.Module`` with ``predict(query) -> Foresight`` (its
-``forward``) and ``update(query, foresight, next_observation) -> UpdateReport``.
-Memories are injected objects, so a caller can share, reset, save or load them.
+A world model is a ``dspy.Module``: calling it with a :class:`Query` returns a :class:`Foresight`;
+``update(query, foresight, next_observation)`` learns from the real reply and returns an
+:class:`UpdateReport`. What grounds a prediction (episodic retrieval, rules, a fixed library) is a
+list of :class:`~worldevolver.programs.grounding.Grounder` parts handed to the program, which also
+owns their memories for saving, loading and resetting.
 """
 
 from __future__ import annotations
 
 import time
-from typing import Any, ClassVar, Literal
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, ClassVar, Literal, Protocol
 
 import dspy
 from pydantic import BaseModel, ConfigDict, Field
 
-from worldevolver.lm.confidence import Confidence, field_confidence
-from worldevolver.lm.replay import CorruptCacheError, ReplayMissError
-from worldevolver.registry import Registry
+from worldevolver.lm.confidence import Confidence
+from worldevolver.lm.local import PROVIDER
+from worldevolver.lm.replay import FATAL_ERRORS
+from worldevolver.lm.usage import Usage
 
 Layout = Literal["paper", "completion", "chat", "json"]
-# Errors that must stop a run instead of being recorded as a failed prediction.
-FATAL_ERRORS: tuple[type[BaseException], ...] = (ReplayMissError, CorruptCacheError, KeyboardInterrupt)
+
+
+def is_local(lm: Any) -> bool:
+    """True for the embedded model (``local/…``)."""
+    return str(getattr(lm, "model", "")).startswith(f"{PROVIDER}/")
 
 
 class WorldModelConfig(BaseModel):
-    """Hyperparameters of a world-model program (typed, never magic numbers).
-
-    Attributes:
-        env_name: environment name shown in prompts (``ALFWorld``, ``ScienceWorld``).
-        k_episodic: k_ME, retrieved transitions per prediction (paper: 5).
-        k_semantic: k_MS, mismatches per critic batch (paper: 1).
-        tau: selective-foresight threshold; None disables gating (always visible).
-        layout: prompt layout (``paper`` = the paper's templates, ``completion`` = base-model form).
-        history_turns: h, how many past (observation, action) turns the world model sees (paper: 0).
-        history_token_budget: approximate token cap of that history, oldest turns dropped first.
-        rules_token_budget: approximate token cap of the rules block.
-        retrieved_token_budget: approximate token cap of the retrieved block; lowest-ranked cards dropped first.
-        card_state_words: keep only the first N words of each retrieved card's state (None: the full state,
-            as in the paper). The next observation of a card is never cut.
-        max_tokens: completion budget of one prediction.
-        fallback_samples: when the backend returns no log-probs, q is the agreement (mean token F1) of this
-            many predictions sampled at ``fallback_temperature`` with the greedy one (0 disables: q stays None).
-    """
+    """Hyperparameters of a world-model program (each default written once, here)."""
 
     model_config = ConfigDict(extra="forbid")
 
-    env_name: str = "ALFWorld"
-    k_episodic: int = Field(5, ge=0)
-    k_semantic: int = Field(1, ge=1)
-    tau: float | None = None
-    layout: Layout = "paper"
-    history_turns: int = Field(0, ge=0)
-    history_token_budget: int = 600
-    rules_token_budget: int = 400
-    retrieved_token_budget: int = 1500
-    card_state_words: int | None = Field(None, ge=0)
-    max_tokens: int = 160
-    fallback_samples: int = Field(2, ge=0)
-    fallback_temperature: float = 0.7
+    env_name: str = Field("", description="environment name shown in prompts (the runner sets the env's own)")
+    k_episodic: int = Field(5, ge=0, description="k_ME, retrieved transitions per prediction (paper: 5)")
+    k_semantic: int = Field(1, ge=1, description="k_MS, mismatches per critic batch (paper: 1)")
+    tau: float | None = Field(None, description="selective-foresight threshold; none: always visible")
+    layout: Layout = Field("paper", description="prompt layout (paper templates or the base-model completion form)")
+    history_turns: int = Field(0, ge=0, description="h, past (observation, action) turns shown (paper: 0)")
+    history_token_budget: int = Field(600, description="approximate token cap of that history, oldest dropped first")
+    rules_token_budget: int = Field(400, description="approximate token cap of the rules block")
+    retrieved_token_budget: int = Field(1500, description="approximate token cap of the retrieved cards")
+    card_state_words: int | None = Field(
+        None, ge=0, description="words kept of each retrieved card's state (none: the whole state)")
+    max_tokens: int = Field(160, description="completion budget of one prediction")
+    fallback_samples: int = Field(
+        2, ge=0, description="samples for agreement confidence when the backend returns no log-probs")
+    fallback_temperature: float = Field(0.7, description="their temperature")
 
 
 class Query(BaseModel):
@@ -70,6 +63,10 @@ class Query(BaseModel):
     trajectory_id: str = ""
     step: int = 0
 
+    @property
+    def provenance_id(self) -> str:
+        return f"{self.trajectory_id}:{self.step}"
+
 
 class Grounding(BaseModel):
     """The memory context that was shown with a prediction."""
@@ -78,6 +75,11 @@ class Grounding(BaseModel):
     retrieved: list[str] = Field(default_factory=list, description="provenance ids of the retrieved transitions")
     retrieved_next: list[str] = Field(default_factory=list, description="their next observations, top first")
     retrieval_ms: float = 0.0
+
+    def __add__(self, other: Grounding) -> Grounding:
+        return Grounding(rule_keys=self.rule_keys + other.rule_keys, retrieved=self.retrieved + other.retrieved,
+                         retrieved_next=self.retrieved_next + other.retrieved_next,
+                         retrieval_ms=self.retrieval_ms + other.retrieval_ms)
 
 
 class Foresight(BaseModel):
@@ -90,10 +92,7 @@ class Foresight(BaseModel):
     confidence_source: str = "unavailable"
     visible: bool = True
     grounding: Grounding = Field(default_factory=Grounding)
-    llm_calls: int = 0
-    prompt_tokens: int = 0
-    completion_tokens: int = 0
-    latency_s: float = 0.0
+    usage: Usage = Field(default_factory=Usage)
     failed: bool = False
     failure: str | None = None
     extra: dict[str, Any] = Field(default_factory=dict)
@@ -102,32 +101,56 @@ class Foresight(BaseModel):
 class UpdateReport(BaseModel):
     """What one memory update did and cost."""
 
-    llm_calls: int = 0
-    prompt_tokens: int = 0
-    completion_tokens: int = 0
-    latency_s: float = 0.0
+    usage: Usage = Field(default_factory=Usage)
     mismatch: bool | None = None
     critic_ran: bool = False
     rules_created: list[str] = Field(default_factory=list)
     failures: list[str] = Field(default_factory=list)
 
+    def __add__(self, other: UpdateReport) -> UpdateReport:
+        return UpdateReport(usage=self.usage + other.usage,
+                            mismatch=other.mismatch if other.mismatch is not None else self.mismatch,
+                            critic_ran=self.critic_ran or other.critic_ran,
+                            rules_created=self.rules_created + other.rules_created,
+                            failures=self.failures + other.failures)
 
-def confidence_of(prediction: dspy.Prediction, value: str) -> Confidence:
-    """q over the prediction text, from the log-probs the adapter attached."""
-    raw = prediction.get("logprobs") if hasattr(prediction, "get") else None
-    return field_confidence(raw, value) if raw else Confidence.unavailable()
+
+class Grounder(Protocol):
+    """One source of prediction context, and the memory it learns into (see ``programs/grounding.py``)."""
+
+    field: str
+    memory_name: str | None
+
+    def context(self, query: Query) -> tuple[str, Grounding]: ...
+
+    def learn(self, query: Query, foresight: Foresight, observed: str) -> UpdateReport: ...
+
+    def reset(self) -> None: ...
+
+    def save(self, path: Path) -> Path: ...
+
+    def load(self, path: Path) -> None: ...
 
 
 class WorldModelProgram(dspy.Module):
-    """Base class: subclasses implement :meth:`_predict` and optionally :meth:`update`."""
+    """Base program: predicts through :meth:`_predict`, learns and resets through its grounders.
 
-    name: ClassVar[str] = ""
+    Args:
+        name: the method name recorded in every :class:`Foresight`.
+        lm: the backbone ``dspy.LM`` (None for programs that call no LLM).
+        config: hyperparameters.
+        grounders: context sources, in prompt order.
+    """
+
     uses_llm: ClassVar[bool] = True
 
-    def __init__(self, lm: Any = None, config: WorldModelConfig | None = None):
+    def __init__(self, name: str, lm: Any = None, config: WorldModelConfig | None = None,
+                 grounders: Sequence[Grounder] = ()):
         super().__init__()
+        self.name = name
         self.lm = lm
         self.config = config or WorldModelConfig()
+        self.grounders = list(grounders)
         self.n_failures = 0
 
     def forward(self, query: Query) -> Foresight:
@@ -140,38 +163,58 @@ class WorldModelProgram(dspy.Module):
         except Exception as exc:  # any provider/parse error becomes a recorded failure
             self.n_failures += 1
             foresight = Foresight(method=self.name, prediction="", failed=True, visible=False,
-                                  failure=f"{type(exc).__name__}: {exc}"[:500], llm_calls=1 if self.uses_llm else 0)
-        foresight.latency_s = time.perf_counter() - start
+                                  failure=f"{type(exc).__name__}: {exc}"[:500],
+                                  usage=Usage(llm_calls=1 if self.uses_llm else 0))
+        foresight.usage = foresight.usage.model_copy(update={"latency_s": time.perf_counter() - start})
         if not foresight.failed:
-            foresight.visible = self.gate(foresight)
+            confidence = Confidence(foresight.confidence, foresight.mean_logprob, 1, foresight.confidence_source)
+            foresight.visible = confidence.passes(self.config.tau)  # ℓ ≥ log τ; τ None: always visible
         return foresight
-
-    predict = forward
-
-    def gate(self, foresight: Foresight) -> bool:
-        """Selective foresight: visible iff ℓ ≥ log τ (τ None: always visible)."""
-        conf = Confidence(q=foresight.confidence, mean_logprob=foresight.mean_logprob, n_tokens=1,
-                          source=foresight.confidence_source)  # type: ignore[arg-type]
-        return conf.passes(self.config.tau)
 
     def _predict(self, query: Query) -> Foresight:
         raise NotImplementedError
 
+    def context(self, query: Query) -> tuple[dict[str, str], Grounding]:
+        """Each grounder's block (by signature field) and what they showed, in grounder order."""
+        blocks: dict[str, str] = {}
+        grounding = Grounding()
+        for grounder in self.grounders:
+            blocks[grounder.field], shown = grounder.context(query)
+            grounding = grounding + shown
+        return blocks, grounding
+
+    def grounder(self, kind: type) -> Any:
+        """The grounder of type ``kind`` (KeyError when this program has none)."""
+        for grounder in self.grounders:
+            if isinstance(grounder, kind):
+                return grounder
+        raise KeyError(f"{self.name} has no {kind.__name__}")
+
     def update(self, query: Query, foresight: Foresight, next_observation: str) -> UpdateReport:
-        """Learn from the realized next observation (no-op for memoryless programs)."""
-        return UpdateReport()
+        """Learn from the realized next observation (every grounder, in order)."""
+        start = time.perf_counter()
+        report = UpdateReport()
+        for grounder in self.grounders:
+            report = report + grounder.learn(query, foresight, next_observation)
+        report.usage = report.usage.model_copy(update={"latency_s": time.perf_counter() - start})
+        return report
 
     def reset(self) -> None:
         """Clear every memory this program owns."""
+        for grounder in self.grounders:
+            grounder.reset()
 
+    def memory_names(self) -> list[str]:
+        """Names of the memories this program learns into (saved as ``<name>.json``)."""
+        return [g.memory_name for g in self.grounders if g.memory_name]
 
-def _load_builtin_world_models() -> None:
-    import worldevolver.programs.oracle  # noqa: F401
-    import worldevolver.programs.planning  # noqa: F401  (itp-i-plan)
-    import worldevolver.programs.world_models  # noqa: F401
+    def save_memories(self, folder: Path) -> list[Path]:
+        """Write every memory to ``folder/<name>.json`` (atomically); returns the paths written."""
+        return [g.save(Path(folder) / f"{g.memory_name}.json") for g in self.grounders if g.memory_name]
 
-
-WORLD_MODELS: Registry[type[WorldModelProgram]] = Registry("world model", _load_builtin_world_models)
-register_world_model = WORLD_MODELS.register
-list_world_models = WORLD_MODELS.names
-world_model_class = WORLD_MODELS.get
+    def load_memories(self, folder: Path) -> None:
+        """Replace the memories with those saved in ``folder`` (files that do not exist are skipped)."""
+        for grounder in self.grounders:
+            path = Path(folder) / f"{grounder.memory_name}.json"
+            if grounder.memory_name and path.exists():
+                grounder.load(path)

@@ -12,9 +12,9 @@ from typing import Any
 
 import dspy
 
-from worldevolver.lm.calls import usage_of
 from worldevolver.memory.factorizers import CallableFactorizer
 from worldevolver.memory.semantic import Mismatch, RuleProposal
+from worldevolver.programs.base import is_local
 from worldevolver.signatures.adapters import get_adapter
 from worldevolver.signatures.memory_ops import ExtractPreservationRules, FactorizeObservation, render_mismatch_batch
 
@@ -27,7 +27,7 @@ RULES_SCHEMA = {"type": "array", "maxItems": 4,
 
 def _json_config(lm: Any, schema: dict[str, Any], max_tokens: int) -> dict[str, Any]:
     config: dict[str, Any] = {"max_tokens": max_tokens}
-    if str(getattr(lm, "model", "")).startswith("local/"):
+    if is_local(lm):
         config["response_format"] = {"type": "json_schema", "json_schema": {"name": "reply", "schema": schema}}
     return config
 
@@ -42,16 +42,11 @@ class LLMFactorizer(dspy.Module):
         self.lm, self.env, self.max_tokens = lm, env, max_tokens
         self.predictor = dspy.Predict(FactorizeObservation)
         self.adapter = get_adapter("paper" if layout == "completion" else layout)
-        self.prompt_tokens = 0
-        self.completion_tokens = 0
 
     def forward(self, observation: str) -> list[list[str]]:
         with dspy.context(lm=self.lm, adapter=self.adapter):
             pred = self.predictor(env=self.env, observation=observation,
                                   config=_json_config(self.lm, TRIPLES_SCHEMA, self.max_tokens))
-        prompt, completion = usage_of(self.lm)
-        self.prompt_tokens += prompt
-        self.completion_tokens += completion
         return pred.triples
 
     def as_factorizer(self) -> CallableFactorizer:
@@ -69,19 +64,12 @@ class RuleCritic(dspy.Module):
         self.lm, self.max_tokens = lm, max_tokens
         self.predictor = dspy.Predict(ExtractPreservationRules)
         self.adapter = get_adapter("paper" if layout == "completion" else layout)
-        self.calls = 0
-        self.prompt_tokens = 0
-        self.completion_tokens = 0
 
     def forward(self, env: str, mismatches: list[Mismatch]) -> list[RuleProposal]:
         batch = [(m.state, m.action, m.prediction, m.gold_next) for m in mismatches]
-        self.calls += 1
         with dspy.context(lm=self.lm, adapter=self.adapter):
             pred = self.predictor(env=env, mismatches=render_mismatch_batch(batch),
                                   config=_json_config(self.lm, RULES_SCHEMA, self.max_tokens))
-        prompt, completion = usage_of(self.lm)
-        self.prompt_tokens += prompt
-        self.completion_tokens += completion
         return [RuleProposal.model_validate(r if isinstance(r, dict) else r.model_dump()) for r in pred.rules or []]
 
 

@@ -20,12 +20,11 @@ from __future__ import annotations
 
 import hashlib
 import random
+from collections.abc import Callable, Sequence
 from typing import Any
 
-from worldevolver.programs.base import Foresight, Query, WorldModelConfig, WorldModelProgram, register_world_model
+from worldevolver.programs.base import Foresight, Grounder, Query, WorldModelConfig, WorldModelProgram
 
-ENV_KEYS = {"alfworld": "alfworld", "scienceworld": "scienceworld"}
-DEFAULT_ENV_KWARGS: dict[str, dict[str, Any]] = {"scienceworld": {"simplifications": "agentboard"}}
 NO_EFFECT = "Nothing happens."
 
 
@@ -34,36 +33,29 @@ def task_of(query: Query) -> str:
     return query.trajectory_id.split("#", 1)[0]
 
 
-@register_world_model("oracle")
 class OracleWorldModel(WorldModelProgram):
     """Perfect foresight from a second simulator (see module docstring).
 
     Args:
-        lm: unused.
-        config: its ``env_name`` picks the simulator when ``env`` is not given.
-        env: a simulator instance to use as the shadow (must not be the one the agent acts in),
-            or None to build one with :func:`~worldevolver.evals.envs.get_env`.
-        env_kwargs: keyword arguments for that simulator (default: ScienceWorld's AgentBoard simplifications).
+        make_env: builds the shadow simulator (a :class:`~worldevolver.evals.envs.base.TextEnv` that is not
+            the one the agent acts in); called on first use. The runner passes it in, so this layer never
+            names an environment.
     """
 
     uses_llm = False
 
-    def __init__(self, lm: Any = None, config: WorldModelConfig | None = None, env: Any = None,
-                 env_kwargs: dict[str, Any] | None = None):
-        super().__init__(lm, config)
-        self.env_key = ENV_KEYS.get(self.config.env_name.lower(), self.config.env_name.lower())
-        self.env_kwargs = env_kwargs if env_kwargs is not None else DEFAULT_ENV_KWARGS.get(self.env_key, {})
-        self._shadow = env
+    def __init__(self, name: str, lm: Any = None, config: WorldModelConfig | None = None,
+                 grounders: Sequence[Grounder] = (), *, make_env: Callable[[], Any]):
+        super().__init__(name, lm, config, grounders)
+        self.make_env = make_env
+        self._shadow: Any = None
         self._memo: dict[tuple[str, tuple[str, ...]], tuple[str, list[str]]] = {}
-        self.n_replayed_steps = 0
 
     @property
     def shadow(self) -> Any:
         """The second simulator (built on first use)."""
         if self._shadow is None:
-            from worldevolver.evals.envs import get_env
-
-            self._shadow = get_env(self.env_key, **self.env_kwargs)
+            self._shadow = self.make_env()
         return self._shadow
 
     def outcome(self, task: str, actions: list[str]) -> tuple[str, list[str]]:
@@ -76,7 +68,6 @@ class OracleWorldModel(WorldModelProgram):
             for action in actions:
                 admissible = env.admissible_actions()
                 observation = env.step(action).observation
-                self.n_replayed_steps += 1
             self._memo[key] = (observation, admissible)
             if len(self._memo) > 256:
                 self._memo.pop(next(iter(self._memo)))
@@ -89,7 +80,7 @@ class OracleWorldModel(WorldModelProgram):
     def _predict(self, query: Query) -> Foresight:
         observation, _ = self.true_next(query)
         return Foresight(method=self.name, prediction=observation, confidence=1.0, mean_logprob=0.0,
-                         confidence_source="oracle", llm_calls=0)
+                         confidence_source="oracle")
 
     def close(self) -> None:
         """Close the shadow simulator."""
@@ -98,13 +89,13 @@ class OracleWorldModel(WorldModelProgram):
             self._shadow = None
 
 
-@register_world_model("noisy-oracle")
 class NoisyOracleWorldModel(OracleWorldModel):
     """The oracle with a seeded corruption rate (see module docstring)."""
 
-    def __init__(self, lm: Any = None, config: WorldModelConfig | None = None, env: Any = None,
-                 env_kwargs: dict[str, Any] | None = None, corruption_rate: float = 0.3, seed: int = 42):
-        super().__init__(lm, config, env=env, env_kwargs=env_kwargs)
+    def __init__(self, name: str, lm: Any = None, config: WorldModelConfig | None = None,
+                 grounders: Sequence[Grounder] = (), *, make_env: Callable[[], Any], corruption_rate: float = 0.3,
+                 seed: int = 42):
+        super().__init__(name, lm, config, grounders, make_env=make_env)
         if not 0.0 <= corruption_rate <= 1.0:
             raise ValueError(f"corruption_rate must be in [0, 1], got {corruption_rate}")
         self.corruption_rate = corruption_rate
@@ -127,4 +118,4 @@ class NoisyOracleWorldModel(OracleWorldModel):
             else:
                 observation = NO_EFFECT
         return Foresight(method=self.name, prediction=observation, confidence=1.0, mean_logprob=0.0,
-                         confidence_source="oracle", llm_calls=0, extra={"corrupted": corrupted})
+                         confidence_source="oracle", extra={"corrupted": corrupted})

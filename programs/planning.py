@@ -2,10 +2,10 @@
 
 Per step t (:func:`planning_step`):
 
-1. draft a0 ~ π(s_t) (one policy call);
+1. draft a0 = agent.propose(s_t) (one policy call);
 2-3. the world model predicts (ô, q) for a0 (it retrieves for a0 internally);
 4. F_t = ô if the prediction passed the gate (``Foresight.visible``: q ≥ τ, τ None = always) else ∅;
-5-6. if F_t ≠ ∅: a1 ~ π(s_t, F_t) (second policy call, the foresight line
+5-6. if F_t ≠ ∅: a1 = agent.revise(s_t, a0, F_t) (second policy call, the foresight line
    ``Foresight: if you take "a0", the world model predicts: ô`` appended); if F_t = ∅: a1 = a0,
    no second policy call;
 7. if a1 ≠ a0: predict again for a1 (that prediction is not shown);
@@ -20,43 +20,32 @@ predicted, memory is not updated. An agent
 failure (unparsable reply) is recorded as a failed step that spends a turn: the
 observation is ``Nothing happens.`` and nothing is executed.
 
-ITP-I in planning is the registered world model ``itp-i-plan`` (:class:`ItpPlanning`): the
-model picks k ∈ 0..5 and returns ``<Foresight>…</Foresight>``; a reply without the tag is a
-failed (hence invisible) prediction, never a crash.
+ITP-I in planning is the world model ``itp-i-plan``
+(:class:`~worldevolver.programs.world_models.ItpPlanning`). The step record is built once, at
+the end of the step, from what the step produced.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from typing import Any
 
-import dspy
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, computed_field
 
+from worldevolver.lm.usage import Usage
 from worldevolver.programs.agents import CHECK_VALID_ACTIONS, Agent, AgentDecision, AgentView, Turn, render_foresight
-from worldevolver.programs.base import Foresight, Query, UpdateReport, WorldModelProgram, register_world_model
-from worldevolver.programs.world_models import PromptedWorldModel
-from worldevolver.signatures.adapters import PaperTemplateAdapter
-from worldevolver.signatures.world_model import ItpForesight
+from worldevolver.programs.base import Foresight, Query, UpdateReport, WorldModelProgram
 
-# The two refusals the paper's environments print, plus ScienceWorld's parser refusals.
-REJECTIONS = ("Nothing happens.", "No known action matches that input.", "Unknown action.", "Ambiguous request")
 FAILED_STEP_OBSERVATION = "Nothing happens."
 MAX_VALID_ACTIONS_SHOWN = 200  # ScienceWorld lists >1,000 action-object combinations
 
 
-def valid_actions_observation(env: Any, limit: int = MAX_VALID_ACTIONS_SHOWN) -> str:
+def valid_actions_observation(actions: list[str], limit: int = MAX_VALID_ACTIONS_SHOWN) -> str:
     """The observation of ``check valid actions``: the admissible actions, at most ``limit`` of them."""
-    actions = env.admissible_actions()
     shown = ", ".join(actions[:limit])
     more = f" ... ({len(actions) - limit} more)" if len(actions) > limit else ""
     return f"Valid actions: {shown}{more}"
-
-
-def is_rejection(observation: str) -> bool:
-    """True when the simulator refused the action."""
-    text = observation.strip()
-    return any(text.startswith(r) for r in REJECTIONS)
 
 
 class StepRecord(BaseModel):
@@ -83,14 +72,9 @@ class StepRecord(BaseModel):
     done: bool = False
     admissible: bool = Field(False, description="the executed action was in the admissible list of s_t")
     rejected: bool = Field(False, description="the simulator answered Nothing happens / No known action")
-    wm_invocations: int = 0
-    wm_llm_calls: int = Field(0, description="world-model-side LLM calls: predictions plus update (g, critic)")
-    agent_llm_calls: int = 0
-    llm_calls: int = 0
-    agent_prompt_tokens: int = 0
-    agent_completion_tokens: int = 0
-    wm_prompt_tokens: int = 0
-    wm_completion_tokens: int = 0
+    agent_usage: Usage = Field(default_factory=Usage, description="the policy calls of this step")
+    wm_invocations: int = Field(0, description="world-model predictions made this step")
+    wm_usage: Usage = Field(default_factory=Usage, description="those predictions (memory updates: ``update``)")
     wm_peak_prompt_tokens: int = 0
     retrieval_ms: float = 0.0
     retrieval_calls: int = 0
@@ -99,6 +83,18 @@ class StepRecord(BaseModel):
     failure: str | None = None
     wm_failures: list[str] = Field(default_factory=list)
     update: UpdateReport | None = None
+
+    @computed_field
+    @property
+    def wm_llm_calls(self) -> int:
+        """World-model-side LLM calls: predictions plus the memory update (g, critic)."""
+        return self.wm_usage.llm_calls + (self.update.usage.llm_calls if self.update else 0)
+
+    @computed_field
+    @property
+    def llm_calls(self) -> int:
+        """Every LLM call of the step: policy, predictions and memory update."""
+        return self.agent_usage.llm_calls + self.wm_llm_calls
 
 
 class EpisodeResult(BaseModel):
@@ -126,118 +122,115 @@ def query_for(view: AgentView, action: str, trajectory_id: str, step: int) -> Qu
                  task_type=view.task_type, trajectory_id=trajectory_id, step=step)
 
 
-def _count_agent(record: StepRecord, decision: AgentDecision) -> None:
-    record.agent_llm_calls += decision.llm_calls
-    record.agent_prompt_tokens += decision.prompt_tokens
-    record.agent_completion_tokens += decision.completion_tokens
+def prediction_fields(predictions: Sequence[Foresight]) -> dict[str, Any]:
+    """The step-record fields summing this step's world-model predictions."""
+    retrieving = [f for f in predictions if f.grounding.retrieval_ms or f.grounding.retrieved]
+    return {"wm_invocations": len(predictions), "wm_usage": sum((f.usage for f in predictions), Usage()),
+            "wm_peak_prompt_tokens": max((f.usage.prompt_tokens for f in predictions), default=0),
+            "retrieval_ms": sum(f.grounding.retrieval_ms for f in retrieving), "retrieval_calls": len(retrieving),
+            "wm_failures": [f.failure for f in predictions if f.failed and f.failure]}
 
 
-def _count_wm(record: StepRecord, foresight: Foresight) -> None:
-    record.wm_invocations += 1
-    record.wm_llm_calls += foresight.llm_calls
-    record.wm_prompt_tokens += foresight.prompt_tokens
-    record.wm_completion_tokens += foresight.completion_tokens
-    record.wm_peak_prompt_tokens = max(record.wm_peak_prompt_tokens, foresight.prompt_tokens)
-    if foresight.grounding.retrieval_ms or foresight.grounding.retrieved:
-        record.retrieval_ms += foresight.grounding.retrieval_ms
-        record.retrieval_calls += 1
-    if foresight.failed and foresight.failure:
-        record.wm_failures.append(foresight.failure)
+class StepOutcome(BaseModel):
+    """A finished step: its record and the turn the agent remembers."""
+
+    record: StepRecord
+    turn: Turn
+    result: Any = None
 
 
 def planning_step(env: Any, agent: Agent, world_model: WorldModelProgram | None, view: AgentView,
-                  trajectory_id: str, trial: int, step: int) -> StepRecord:
-    """Run one step of Algorithm 1 and append the executed turn to ``view.turns``."""
+                  trajectory_id: str, trial: int, step: int,
+                  is_rejection: Callable[[str], bool] = lambda _: False) -> StepOutcome:
+    """Run one step of Algorithm 1 (the caller appends the turn to the view)."""
     start = time.perf_counter()
-    observation = view.observation
-    draft = agent.act(view)
-    record = StepRecord(task_id=view.task_id, trial=trial, step=step, observation=observation,
-                        draft_action=draft.action, final_action=draft.action)
-    _count_agent(record, draft)
-    if draft.failed:
-        record.failed, record.failure = True, draft.failure
-        record.next_observation = FAILED_STEP_OBSERVATION
-        view.turns.append(Turn(action=draft.action or "(none)", observation=FAILED_STEP_OBSERVATION, executed=False))
-        return _finish(record, start)
-    if draft.action.lower() == CHECK_VALID_ACTIONS:
-        record.special = True
-        record.admissible = True
-        record.next_observation = valid_actions_observation(env)
-        view.turns.append(Turn(action=draft.action, observation=record.next_observation, rationale=draft.rationale,
-                               executed=False))
-        return _finish(record, start)
+    base = {"task_id": view.task_id, "trial": trial, "step": step, "observation": view.observation}
+    draft = agent.propose(view)
+    decisions: list[AgentDecision] = [draft]
 
-    decision, foresight_shown, final_foresight = draft, None, None
+    def finish(decision: AgentDecision, turn: Turn, predictions: Sequence[Foresight] = (), result: Any = None,
+               update: UpdateReport | None = None, **fields: Any) -> StepOutcome:
+        wm = prediction_fields(predictions)
+        wm["wm_failures"] += update.failures if update else []
+        record = StepRecord(**base, draft_action=draft.action, final_action=decision.action,
+                            agent_usage=sum((d.usage for d in decisions), Usage()), update=update, **wm,
+                            latency_s=time.perf_counter() - start, **fields)
+        return StepOutcome(record=record, turn=turn, result=result)
+
+    if draft.failed:
+        turn = Turn(action=draft.action or "(none)", observation=FAILED_STEP_OBSERVATION, executed=False)
+        return finish(draft, turn, failed=True, failure=draft.failure, next_observation=FAILED_STEP_OBSERVATION)
+    if draft.action.lower() == CHECK_VALID_ACTIONS:
+        observation = valid_actions_observation(view.admissible_actions)
+        turn = Turn(action=draft.action, observation=observation, rationale=draft.rationale, executed=False)
+        return finish(draft, turn, special=True, admissible=True, next_observation=observation)
+
+    decision, shown, predictions, fields = draft, None, [], {}
+    final_query, final_foresight = None, None
     if world_model is not None:
-        draft_query = query_for(view, draft.action, trajectory_id, step)
-        foresight = world_model(draft_query)
-        _count_wm(record, foresight)
-        record.draft_prediction = foresight.prediction
-        record.confidence, record.mean_logprob, record.visible = (foresight.confidence, foresight.mean_logprob,
-                                                                  foresight.visible)
-        final_foresight, final_query = foresight, draft_query
+        final_query = query_for(view, draft.action, trajectory_id, step)
+        final_foresight = foresight = world_model(final_query)
+        predictions.append(foresight)
+        fields.update(draft_prediction=foresight.prediction, confidence=foresight.confidence,
+                      mean_logprob=foresight.mean_logprob, visible=foresight.visible)
         if foresight.visible and not foresight.failed and foresight.prediction.strip():
-            foresight_shown = render_foresight(draft.action, foresight.prediction)
-            record.exposed = True
-            second = agent.act(view, foresight_shown)
-            _count_agent(record, second)
-            if second.failed:  # keep the draft when the second reply is unusable
-                record.failure = f"second policy call: {second.failure}"
+            shown = render_foresight(draft.action, foresight.prediction)
+            revised = agent.revise(view, draft, foresight)
+            decisions.append(revised)
+            if revised.failed:  # keep the draft when the second reply is unusable
+                fields["failure"] = f"second policy call: {revised.failure}"
             else:
-                decision = second
-            if decision.action != draft.action:
-                record.action_changed = True
-            if record.action_changed and decision.action.lower() != CHECK_VALID_ACTIONS:
+                decision = revised
+            fields.update(exposed=True, action_changed=decision.action != draft.action)
+            if fields["action_changed"] and decision.action.lower() != CHECK_VALID_ACTIONS:
                 final_query = query_for(view, decision.action, trajectory_id, step)
                 final_foresight = world_model(final_query)
-                _count_wm(record, final_foresight)
-        record.final_prediction = final_foresight.prediction
-    record.final_action = decision.action
-    record.foresight_shown = foresight_shown
+                predictions.append(final_foresight)
+        fields["final_prediction"] = final_foresight.prediction
 
     if decision.action.lower() == CHECK_VALID_ACTIONS:
-        record.special = True
-        record.admissible = True
-        record.next_observation = valid_actions_observation(env)
-    else:
-        admissible = env.admissible_actions()
-        result = env.step(decision.action)
-        record.admissible = result.action in admissible or decision.action in admissible
-        record.next_observation = result.observation
-        record.score, record.won, record.done = result.score, result.won, result.done
-        record.rejected = is_rejection(result.observation)
-        if world_model is not None and final_foresight is not None:
-            report = world_model.update(final_query, final_foresight, result.observation)
-            record.update = report
-            record.wm_llm_calls += report.llm_calls
-            record.wm_failures.extend(report.failures)
-    view.turns.append(Turn(action=decision.action, observation=record.next_observation,
-                           rationale=decision.rationale, foresight=foresight_shown, executed=not record.special))
-    return _finish(record, start)
-
-
-def _finish(record: StepRecord, start: float) -> StepRecord:
-    record.llm_calls = record.agent_llm_calls + record.wm_llm_calls
-    record.latency_s = time.perf_counter() - start
-    return record
+        observation = valid_actions_observation(view.admissible_actions)
+        turn = Turn(action=decision.action, observation=observation, rationale=decision.rationale,
+                    foresight=shown, executed=False)
+        return finish(decision, turn, predictions, foresight_shown=shown, special=True, admissible=True,
+                      next_observation=observation, **fields)
+    result = env.step(decision.action)
+    update = None
+    if world_model is not None:
+        update = world_model.update(final_query, final_foresight, result.observation)
+    turn = Turn(action=decision.action, observation=result.observation, rationale=decision.rationale,
+                foresight=shown, executed=True)
+    admissible = result.action in view.admissible_actions or decision.action in view.admissible_actions
+    return finish(decision, turn, predictions, result, foresight_shown=shown, next_observation=result.observation,
+                  score=result.score, won=result.won, done=result.done, admissible=admissible,
+                  rejected=is_rejection(result.observation), update=update, **fields)
 
 
 def run_episode(env: Any, task: str, agent: Agent, world_model: WorldModelProgram | None, *, trial: int = 0,
-                max_steps: int = 30, on_step: Any = None) -> tuple[EpisodeResult, list[StepRecord]]:
+                max_steps: int = 30, on_step: Callable[[StepRecord], Any] | None = None,
+                is_rejection: Callable[[str], bool] = lambda _: False) -> tuple[EpisodeResult, list[StepRecord]]:
     """Play one trial of ``task`` for at most ``max_steps`` agent steps.
 
     Args:
         on_step: optional callback receiving each :class:`StepRecord` as soon as it is made.
+        is_rejection: the environment's test for a refused action (recorded per step).
     """
     start = env.reset(task)
-    agent.begin(env, start)
     view = AgentView(env=start.env, task_id=start.task_id, task_type=start.task_type, goal=start.goal,
-                     initial_observation=start.observation)
+                     initial_observation=start.observation, admissible_actions=list(start.admissible_actions),
+                     expert_plan=list(start.expert_plan), expert_replans=start.expert_replans)
+    agent.begin(view)
     trajectory_id = f"{start.task_id}#{trial}"
     records: list[StepRecord] = []
     progress, score, won = 0.0, 0.0, False
     for step in range(max_steps):
-        record = planning_step(env, agent, world_model, view, trajectory_id, trial, step)
+        outcome = planning_step(env, agent, world_model, view, trajectory_id, trial, step, is_rejection)
+        view.turns.append(outcome.turn)
+        if outcome.result is not None:
+            view.admissible_actions = list(outcome.result.admissible_actions)
+            if outcome.result.expert_plan is not None:
+                view.expert_plan = list(outcome.result.expert_plan)
+        record = outcome.record
         records.append(record)
         if on_step is not None:
             on_step(record)
@@ -250,22 +243,3 @@ def run_episode(env: Any, task: str, agent: Agent, world_model: WorldModelProgra
     result = EpisodeResult(task_id=start.task_id, task_type=start.task_type, goal=start.goal, trial=trial,
                            steps=len(records), won=won, progress=1.0 if won else progress, final_score=score)
     return result, records
-
-
-@register_world_model("itp-i-plan")
-class ItpPlanning(PromptedWorldModel):
-    """ITP-I for planning: the model chooses k ∈ 0..5 and returns a k-step imagined future in ``<Foresight>`` tags.
-
-    Always uses the paper layout (the completion adapter has no ITP-I form). A missing tag
-    makes the prediction failed and invisible.
-    """
-
-    signature = ItpForesight
-    output_field = "foresight"
-
-    def __init__(self, lm: Any = None, config: Any = None, **_: Any):
-        super().__init__(lm, config)
-        self.adapter = PaperTemplateAdapter()
-
-    def _extra(self, pred: dspy.Prediction) -> dict[str, Any]:
-        return {"horizon": pred.horizon}

@@ -6,24 +6,30 @@ import pytest
 from fake_provider import install_fake_provider
 from test_planning_loop import FakeEnv
 
+from worldevolver.evals.components import agent_for
+from worldevolver.evals.envs.registry import get_spec
 from worldevolver.lm import configure_cache, make_lm
 from worldevolver.programs.agents import (
+    AgentDecision,
     AgentView,
     ExpertPolicy,
     Turn,
-    get_agent,
+    agent_class,
     list_agents,
-    load_demos,
     render_foresight,
     render_trajectory,
 )
+from worldevolver.programs.base import Foresight
 from worldevolver.programs.planning import run_episode
 from worldevolver.signatures.agents import (
+    REACT_FORMAT,
+    REACT_TURN,
+    REFLACT_TURN,
     ReActStep,
     ReflActStep,
-    ReflActStepScienceWorld,
     agent_signature,
     clean_action,
+    compose_agent_prompt,
     parse_agent_reply,
 )
 
@@ -52,21 +58,42 @@ def test_parse_reflection_label_and_clean_action():
 
 
 def test_signatures_carry_the_paper_prompts_and_titles():
-    assert "virtual household simulator" in ReActStep.instructions
-    assert "put {obj} in/on {recep}" in ReActStep.instructions and "Thought: <your thought>" in ReActStep.instructions
-    assert "reflect in one sentence on the agent's state in relation to the task goal" in ReflActStep.instructions
-    assert "virtual science school" in ReflActStepScienceWorld.instructions
-    assert "Reflection: <your reflection>" in ReflActStepScienceWorld.instructions
-    assert "focus on {OBJ}" in agent_signature("react", "scienceworld").instructions
-    assert ReActStep.output_fields["thought"].title == "Thought:" and ReflActStep.output_fields["reflection"]
+    alfworld, scienceworld = get_spec("alfworld").agent_prompts, get_spec("scienceworld").agent_prompts
+    react = agent_signature("react", alfworld["react"])
+    assert "virtual household simulator" in react.instructions
+    assert "put {obj} in/on {recep}" in react.instructions and "Thought: <your thought>" in react.instructions
+    assert REFLACT_TURN in agent_signature("reflact", alfworld["reflact"]).instructions
+    reflact_sw = agent_signature("reflact", scienceworld["reflact"])
+    assert "virtual science school" in reflact_sw.instructions
+    assert "Reflection: <your reflection>" in reflact_sw.instructions
+    assert "focus on {OBJ}" in agent_signature("react", scienceworld["react"]).instructions
+    assert react.output_fields["thought"].title == "Thought:" and reflact_sw.output_fields["reflection"]
+    assert issubclass(react, ReActStep) and issubclass(reflact_sw, ReflActStep)
+    assert list(react.fields) == list(ReActStep.fields)
+    with pytest.raises(KeyError, match="known: react, reflact"):
+        agent_signature("cot", "any prompt")
+
+
+def test_agent_signature_is_one_class_per_style_and_prompt():
+    first = agent_signature("react", "Act well.")
+    assert agent_signature("react", "Act well.") is first and agent_signature("React", "Act well.") is first
+    assert agent_signature("react", "Act better.") is not first
+    assert agent_signature("reflact", "Act well.") is not first
+    assert first.instructions == "Act well."
+
+
+def test_compose_agent_prompt_joins_env_and_style_texts():
+    assert compose_agent_prompt("react", ("Intro.", "Actions.")) == "\n\n".join(
+        ("Intro.", "Actions.", REACT_TURN, REACT_FORMAT))
+    assert compose_agent_prompt("reflact", ("I.",), ("Tail.",)).endswith("<your next action>\n\nTail.")
     with pytest.raises(KeyError):
-        agent_signature("cot", "alfworld")
+        compose_agent_prompt("cot", ())
 
 
 def test_registry():
     assert {"react", "reflact", "expert"} <= set(list_agents())
     with pytest.raises(KeyError, match="registered: .*react"):
-        get_agent("no-such-agent")
+        agent_class("no-such-agent")
 
 
 def _view(n_turns: int) -> AgentView:
@@ -93,32 +120,37 @@ def lm(tmp_path):
 
 def test_react_agent_paper_layout_and_sampling(lm):
     provider = install_fake_provider(reply="Thought: the mug is on the desk.\nAction: go to desk 1")
-    agent = get_agent("react", lm=lm, env="alfworld", layout="paper")
+    agent = agent_for("react", lm, get_spec("alfworld"), layout="paper")
     agent.set_sampling(0.7, 43)
-    decision = agent.act(_view(2), render_foresight("go to desk 1", "You arrive at desk 1."))
+    view = _view(2)
+    agent.begin(view)
+    draft = AgentDecision(action="go to desk 1")
+    decision = agent.revise(view, draft, Foresight(method="m", prediction="You arrive at desk 1."))
     assert decision.action == "go to desk 1" and decision.rationale == "the mug is on the desk."
-    assert decision.llm_calls == 1 and not decision.failed
+    assert decision.usage.llm_calls == 1 and not decision.failed
     system, user = provider.last_messages[0]["content"], provider.last_messages[-1]["content"]
-    assert system == ReActStep.instructions and "Here are examples:" in user and "Your task is to: put a mug" in user
+    assert system == get_spec("alfworld").agent_prompts["react"]
+    assert "Here are examples:" in user and "Your task is to: put a mug" in user
     assert user.rstrip().endswith("predicts: You arrive at desk 1.")
     assert provider.last_params["temperature"] == 0.7 and provider.last_params["seed"] == 43
 
 
 def test_reflact_completion_layout_ends_with_action(lm):
     provider = install_fake_provider(reply=" take mug 1 from desk 1\n")
-    agent = get_agent("reflact", lm=lm, env="scienceworld", layout="completion")
-    decision = agent.act(_view(1))
+    agent = agent_for("reflact", lm, get_spec("scienceworld"), layout="completion")
+    agent.begin(_view(1))
+    decision = agent.propose(_view(1))
     assert decision.action == "take mug 1 from desk 1"
     assert provider.last_messages[-1]["content"].endswith("\nAction:")
 
 
 def test_unparsable_or_failed_reply_is_a_failed_decision(lm):
     provider = install_fake_provider(reply="   \n  ")
-    agent = get_agent("react", lm=lm, env="alfworld", layout="paper")
-    decision = agent.act(_view(0))
+    agent = agent_for("react", lm, get_spec("alfworld"), layout="paper")
+    decision = agent.propose(_view(0))
     assert decision.failed and decision.action == "" and decision.failure
     provider.fail_with(RuntimeError("boom"))
-    decision = agent.act(_view(0))
+    decision = agent.propose(_view(0))
     assert decision.failed and "boom" in (decision.failure or "")
 
 
@@ -126,7 +158,7 @@ def test_demos_are_real_training_runs_never_evaluation_tasks():
     from worldevolver.evals.datasets.tasksets import load_taskset
 
     for env, taskset in (("alfworld", "alfworld_valid_unseen"), ("scienceworld", "scienceworld_test90")):
-        demos = load_demos(env)
+        demos = get_spec(env).load_demos()
         evaluation = {t.id for t in load_taskset(taskset)}
         assert 1 <= len(demos) <= 2 and all(d["won"] and d["steps"] for d in demos)
         assert not {d["task_id"] for d in demos} & evaluation

@@ -7,9 +7,11 @@ from fake_provider import install_fake_provider
 
 from worldevolver.evals.envs.base import EnvReset, EnvStep, TextEnv
 from worldevolver.lm import configure_cache, make_lm
+from worldevolver.lm.usage import Usage
 from worldevolver.programs.agents import Agent, AgentDecision, AgentView
 from worldevolver.programs.base import Foresight, Query, UpdateReport, WorldModelConfig, WorldModelProgram
-from worldevolver.programs.planning import ItpPlanning, planning_step, query_for, run_episode
+from worldevolver.programs.methods import build_world_model
+from worldevolver.programs.planning import planning_step, query_for, run_episode
 
 
 class FakeEnv(TextEnv):
@@ -29,7 +31,8 @@ class FakeEnv(TextEnv):
         self.task, self.done_actions = task, []
         self.log.append(("reset", task))
         return EnvReset(env="alfworld", task_id=task, task_type="pick", goal="do a then b",
-                        observation=f"start of {task}", admissible_actions=self.admissible_actions())
+                        observation=f"start of {task}", admissible_actions=self.admissible_actions(),
+                        expert_plan=self.expert_plan())
 
     def step(self, action: str) -> EnvStep:
         self.log.append(("step", action))
@@ -45,9 +48,6 @@ class FakeEnv(TextEnv):
     def admissible_actions(self) -> list[str]:
         return ["a", "b", "c"]
 
-    def inventory(self) -> str:
-        return "nothing"
-
     def expert_plan(self) -> list[str]:
         return ["a", "b"]
 
@@ -56,7 +56,7 @@ class FakeEnv(TextEnv):
 
 
 class ScriptedAgent(Agent):
-    """Draft = next of ``drafts``; with foresight, answers ``revised`` (or the draft when None)."""
+    """Draft = next of ``drafts``; revised after foresight to ``revised[draft]`` (or the draft)."""
 
     uses_llm = False
 
@@ -65,19 +65,19 @@ class ScriptedAgent(Agent):
         self.log, self.drafts, self.revised = log, list(drafts), revised or {}
         self.i = 0
 
-    def begin(self, env, start) -> None:
+    def begin(self, view) -> None:
         self.i = 0
 
-    def act(self, view: AgentView, foresight: str | None = None) -> AgentDecision:
-        if foresight is None:
-            action = self.drafts[min(self.i, len(self.drafts) - 1)]
-            self.i += 1
-            self.log.append(("draft", action))
-        else:
-            draft = self.drafts[min(self.i - 1, len(self.drafts) - 1)]
-            action = self.revised.get(draft, draft)
-            self.log.append(("revise", action, foresight))
-        return AgentDecision(action=action, llm_calls=1)
+    def propose(self, view: AgentView) -> AgentDecision:
+        action = self.drafts[min(self.i, len(self.drafts) - 1)]
+        self.i += 1
+        self.log.append(("draft", action))
+        return AgentDecision(action=action, usage=Usage(llm_calls=1))
+
+    def revise(self, view: AgentView, draft: AgentDecision, foresight: Foresight) -> AgentDecision:
+        action = self.revised.get(draft.action, draft.action)
+        self.log.append(("revise", action, foresight.prediction))
+        return AgentDecision(action=action, usage=Usage(llm_calls=1))
 
 
 class ScriptedWorldModel(WorldModelProgram):
@@ -86,7 +86,7 @@ class ScriptedWorldModel(WorldModelProgram):
     uses_llm = False
 
     def __init__(self, log: list, tau: float | None = None, confidence: dict[str, float] | None = None):
-        super().__init__(None, WorldModelConfig(tau=tau))
+        super().__init__("scripted", None, WorldModelConfig(tau=tau))
         self.log, self.confidence = log, confidence or {}
         self.memory: list[tuple[str, str, str]] = []
 
@@ -96,7 +96,7 @@ class ScriptedWorldModel(WorldModelProgram):
         self.log.append(("predict", query.action))
         q = self.confidence.get(query.action, 0.9)
         return Foresight(method="scripted", prediction=f"pred {query.action}", confidence=q, mean_logprob=math.log(q),
-                         confidence_source="logprobs", llm_calls=1, prompt_tokens=10)
+                         confidence_source="logprobs", usage=Usage(llm_calls=1, prompt_tokens=10))
 
     def update(self, query: Query, foresight: Foresight, next_observation: str) -> UpdateReport:
         self.log.append(("update", query.action, foresight.prediction, next_observation))
@@ -120,10 +120,10 @@ def _episode(drafts, revised=None, tau=None, confidence=None, world_model=True, 
 def test_order_with_changed_action_repredicts_and_updates_from_executed_action():
     log, _, (step,), _ = _episode(["c"], revised={"c": "a"})
     fore = 'Foresight: if you take "c", the world model predicts: pred c'
-    assert log == [("draft", "c"), ("predict", "c"), ("revise", "a", fore), ("predict", "a"), ("step", "a"),
+    assert log == [("draft", "c"), ("predict", "c"), ("revise", "a", "pred c"), ("predict", "a"), ("step", "a"),
                    ("update", "a", "pred a", "did a")]
     assert step.draft_action == "c" and step.final_action == "a" and step.action_changed and step.exposed
-    assert step.wm_invocations == 2 and step.agent_llm_calls == 2 and step.llm_calls == 4
+    assert step.wm_invocations == 2 and step.agent_usage.llm_calls == 2 and step.llm_calls == 4
     assert step.foresight_shown == fore and step.final_prediction == "pred a"
 
 
@@ -138,7 +138,7 @@ def test_gate_closed_keeps_draft_without_second_policy_call():
     log, _, (step,), _ = _episode(["c"], revised={"c": "a"}, tau=0.95, confidence={"c": 0.5})
     assert log == [("draft", "c"), ("predict", "c"), ("step", "c"), ("update", "c", "pred c", "did c")]
     assert not step.visible and not step.exposed and step.foresight_shown is None
-    assert step.agent_llm_calls == 1 and step.final_action == "c"
+    assert step.agent_usage.llm_calls == 1 and step.final_action == "c"
 
 
 def test_gate_open_at_threshold_compares_in_log_space():
@@ -149,7 +149,8 @@ def test_gate_open_at_threshold_compares_in_log_space():
 def test_none_setting_predicts_nothing_and_calls_policy_once():
     log, result, steps, _ = _episode(["a", "b"], world_model=False, max_steps=5)
     assert log == [("draft", "a"), ("step", "a"), ("draft", "b"), ("step", "b")]
-    assert result.won and result.steps == 2 and all(s.wm_invocations == 0 and s.agent_llm_calls == 1 for s in steps)
+    assert result.won and result.steps == 2
+    assert all(s.wm_invocations == 0 and s.agent_usage.llm_calls == 1 for s in steps)
 
 
 def test_memory_grows_with_executed_transitions_and_history_is_executed_turns():
@@ -168,16 +169,18 @@ def test_query_history_skips_special_turns():
     log: list = []
     env, agent = FakeEnv(log), ScriptedAgent(log, ["a", "check valid actions", "c"])
     start = env.reset("t1")
-    view = AgentView(env="alfworld", task_id="t1", goal=start.goal, initial_observation=start.observation)
+    view = AgentView(env="alfworld", task_id="t1", goal=start.goal, initial_observation=start.observation,
+                     admissible_actions=start.admissible_actions)
     for step in range(3):
-        planning_step(env, agent, None, view, "t1#0", 0, step)
+        view.turns.append(planning_step(env, agent, None, view, "t1#0", 0, step).turn)
     query = query_for(view, "b", "t1#0", 3)
     assert query.history == [("start of t1", "a"), ("did a", "c")] and query.observation == "did c"
 
 
 class FailingAgent(ScriptedAgent):
-    def act(self, view, foresight=None):
-        return AgentDecision(action="", failed=True, failure="unparsable reply: no action found", llm_calls=1)
+    def propose(self, view):
+        return AgentDecision(action="", failed=True, failure="unparsable reply: no action found",
+                             usage=Usage(llm_calls=1))
 
 
 def test_unparsable_agent_reply_is_a_recorded_failure_step():
@@ -191,7 +194,7 @@ def test_itp_planning_parses_tag_and_missing_tag_is_failure(tmp_path):
     configure_cache("live", tmp_path)
     lm = make_lm("fake/model")
     provider = install_fake_provider(reply="k = 2 <Foresight>You open it. You see a mug.</Foresight>")
-    wm = ItpPlanning(lm, WorldModelConfig())
+    wm = build_world_model("itp-i-plan", lm, WorldModelConfig())
     q = Query(goal="g", observation="o", action="open drawer 1", trajectory_id="t#0")
     f = wm(q)
     assert f.prediction == "You open it. You see a mug." and f.extra["horizon"] == 2 and not f.failed
@@ -200,7 +203,7 @@ def test_itp_planning_parses_tag_and_missing_tag_is_failure(tmp_path):
     assert f.failed and not f.visible and "Foresight" in (f.failure or "")
     log: list = []
     _, (step,) = run_episode(FakeEnv(log), "t1", ScriptedAgent(log, ["a"], {"a": "c"}), wm, max_steps=1)
-    assert not step.exposed and step.agent_llm_calls == 1 and step.wm_failures
+    assert not step.exposed and step.agent_usage.llm_calls == 1 and step.wm_failures
 
 
 @pytest.fixture(scope="module")
@@ -217,9 +220,8 @@ def test_oracle_returns_the_true_next_observation_on_alfworld(alfworld_task):
     env = get_env("alfworld")
     start = env.reset(alfworld_task)
     plan = env.expert_plan()
-    oracle = OracleWorldModel(None, WorldModelConfig(env_name="ALFWorld"))
-    noisy = NoisyOracleWorldModel(None, WorldModelConfig(env_name="ALFWorld"), env=oracle.shadow,
-                                  corruption_rate=1.0)
+    oracle = OracleWorldModel("oracle", make_env=lambda: get_env("alfworld"))
+    noisy = NoisyOracleWorldModel("noisy-oracle", make_env=lambda: oracle.shadow, corruption_rate=1.0)
     history: list[tuple[str, str]] = []
     observation = start.observation
     for t, action in enumerate(plan[:2]):
@@ -228,7 +230,7 @@ def test_oracle_returns_the_true_next_observation_on_alfworld(alfworld_task):
         predicted = oracle(query)
         corrupted = noisy(query)
         real = env.step(action).observation
-        assert predicted.prediction == real and predicted.visible and predicted.llm_calls == 0
+        assert predicted.prediction == real and predicted.visible and predicted.usage.llm_calls == 0
         assert corrupted.extra["corrupted"] and corrupted.prediction != real
         history.append((observation, action))
         observation = real

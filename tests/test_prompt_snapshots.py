@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from worldevolver.memory.episodic import render_cards
-from worldevolver.programs.world_models import render_retrieved
+from worldevolver.programs.grounding import render_retrieved
 from worldevolver.signatures.adapters import CompletionAdapter, PaperTemplateAdapter
 from worldevolver.signatures.memory_ops import ExtractPreservationRules, FactorizeObservation, render_mismatch_batch
 from worldevolver.signatures.world_model import WORLD_MODEL_SIGNATURES

@@ -1,0 +1,160 @@
+"""Every world-model method in one table, and the one function that builds a method under a preset.
+
+A method is a program class, the signature it asks and the grounders that fill it. Adding a
+method is one row of :data:`METHODS`; adding a grounding source is one class in
+``programs/grounding.py`` and one entry of :func:`build_grounder`.
+
+Presets (measured side by side in ``docs/results.md``):
+
+* ``paper``: the paper's prompt layout, the LLM factorizer g and the LLM rule critic on the
+  world model's backbone.
+* ``fast``: the environment's deterministic template parser as g, the deterministic
+  :class:`~worldevolver.programs.memory_programs.TripleDiffCritic`, the completion layout on the
+  embedded base model (the paper layout elsewhere), and retrieved cards whose state is cut to
+  :data:`FAST_CARD_STATE_WORDS` words (the next observation stays whole). No LLM call besides
+  the prediction itself.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import dspy
+
+from worldevolver.memory.episodic import EpisodicMemory
+from worldevolver.memory.factorizers import Factorizer
+from worldevolver.memory.semantic import SemanticMemory
+from worldevolver.programs.base import Grounder, WorldModelConfig, WorldModelProgram, is_local
+from worldevolver.programs.grounding import EpisodicGrounder, LibraryGrounder, RuleGrounder
+from worldevolver.programs.memory_programs import LLMFactorizer, RuleCritic, TripleDiffCritic
+from worldevolver.programs.oracle import NoisyOracleWorldModel, OracleWorldModel
+from worldevolver.programs.world_models import ItpPlanning, MemoWorldModel, PromptedWorldModel, RetrievalCopy
+from worldevolver.signatures import world_model as sig
+
+Preset = Literal["paper", "fast"]
+PRESETS: tuple[str, ...] = ("paper", "fast")
+FAST_CARD_STATE_WORDS = 12
+
+
+@dataclass(frozen=True)
+class Method:
+    """One world-model method: its program class, the signature it asks and its grounders, in prompt order."""
+
+    program: type[WorldModelProgram]
+    signature: type[dspy.Signature] | None = None
+    grounders: tuple[str, ...] = ()
+    options: tuple[str, ...] = field(default=(), metadata={"doc": "extra constructor arguments it takes"})
+    description: str = ""
+
+
+METHODS: dict[str, Method] = {
+    "zero-shot": Method(PromptedWorldModel, sig.ZeroShotWorldModel, description="no memory"),
+    "itp-i": Method(PromptedWorldModel, sig.ItpWorldModel, description="ITP-I's imagination prompt, horizon 1"),
+    "itp-i-plan": Method(ItpPlanning, sig.ItpForesight, description="ITP-I for planning: k in 0..5, tagged"),
+    "episodic": Method(PromptedWorldModel, sig.EpisodicWorldModel, ("episodic",), description="w/o M_S"),
+    "semantic": Method(PromptedWorldModel, sig.SemanticWorldModel, ("rules",), description="w/o M_E"),
+    "worldevolver": Method(PromptedWorldModel, sig.WorldEvolverWorldModel, ("rules", "episodic"),
+                           description="M_E and M_S with selective foresight (the paper's method)"),
+    "worldevolver-memo": Method(MemoWorldModel, sig.WorldEvolverWorldModel, ("rules", "episodic"),
+                                description="answers from M_E without an LLM call when memory is decisive"),
+    "rawm-phi": Method(PromptedWorldModel, sig.RawmWorldModel, ("library",),
+                       description="top-1 of a fixed library by cosine of (state, action)"),
+    "retrieval-copy": Method(RetrievalCopy, grounders=("episodic",),
+                             description="no LLM: the top-1 episodic match's next observation (a floor)"),
+    "oracle": Method(OracleWorldModel, options=("make_env",), description="the true next observation"),
+    "noisy-oracle": Method(NoisyOracleWorldModel, options=("make_env", "corruption_rate"),
+                           description="the true observation, corrupted at a seeded rate"),
+}
+
+
+def list_world_models() -> list[str]:
+    """Every method name, sorted."""
+    return sorted(METHODS)
+
+
+def method_of(name: str) -> Method:
+    """The table row of ``name`` (KeyError listing the known names)."""
+    if name not in METHODS:
+        raise KeyError(f"unknown world model {name!r}; registered: {', '.join(list_world_models())}")
+    return METHODS[name]
+
+
+def preset_config(config: WorldModelConfig, preset: str, lm: Any) -> WorldModelConfig:
+    """``config`` with the preset's values for the fields the caller did not set explicitly."""
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    fast = preset == "fast"
+    defaults = {"layout": "completion" if fast and is_local(lm) else "paper",
+                "card_state_words": FAST_CARD_STATE_WORDS if fast else None}
+    return config.model_copy(update={k: v for k, v in defaults.items() if k not in config.model_fields_set})
+
+
+@dataclass
+class Parts:
+    """What the grounders of one build share: the backbone, the config, the preset and injected pieces."""
+
+    lm: Any
+    config: WorldModelConfig
+    preset: str
+    parser: Callable[[], Factorizer] | None
+    episodic: EpisodicMemory | None = None
+    semantic: SemanticMemory | None = None
+    library: Any = None
+
+    def factorizer_and_critic(self) -> tuple[Factorizer, Any]:
+        """g and the critic of the preset (paper: LLM-backed; fast: the environment's parser)."""
+        if self.preset == "paper":
+            return LLMFactorizer(self.lm, self.config.env_name).as_factorizer(), RuleCritic(self.lm)
+        if self.parser is None:
+            raise ValueError("the fast preset needs the environment's triple parser (parser=...)")
+        factorizer = self.parser()
+        return factorizer, TripleDiffCritic(factorizer)
+
+
+def build_grounder(kind: str, parts: Parts) -> Grounder:
+    """One grounding source by kind (``episodic``, ``rules``, ``library``)."""
+    if kind == "episodic":
+        return EpisodicGrounder(parts.episodic if parts.episodic is not None else EpisodicMemory(), parts.config)
+    if kind == "rules":
+        factorizer, critic = parts.factorizer_and_critic()
+        semantic = parts.semantic
+        if semantic is None:
+            semantic = SemanticMemory(critic=critic, env=parts.config.env_name, k_ms=parts.config.k_semantic)
+        else:
+            semantic.critic = critic
+        return RuleGrounder(semantic, factorizer, parts.config)
+    if kind == "library":
+        if parts.library is None:
+            raise ValueError("rawm-phi needs a library (a RAWMLibrary built from a transition file)")
+        return LibraryGrounder(parts.library, parts.config)
+    raise KeyError(f"unknown grounder {kind!r}")
+
+
+def build_world_model(method: str, lm: Any, config: WorldModelConfig | None = None, *, preset: Preset = "fast",
+                      parser: Callable[[], Factorizer] | None = None, episodic: EpisodicMemory | None = None,
+                      semantic: SemanticMemory | None = None, library: Any = None,
+                      **options: Any) -> WorldModelProgram:
+    """A configured world-model program.
+
+    Args:
+        method: a name of :data:`METHODS`.
+        lm: the backbone ``dspy.LM`` (unused by the no-LLM methods).
+        config: hyperparameters; ``layout`` and ``card_state_words`` default to the preset's.
+        preset: ``paper`` or ``fast``.
+        parser: builds the environment's deterministic triple parser (the fast preset's g).
+        episodic, semantic: memories to share or resume; fresh ones otherwise.
+        library: the RAWM-φ library (``rawm-phi``).
+        **options: the method's own options (``make_env`` for the oracles, ``corruption_rate``).
+    """
+    spec = method_of(method)
+    unknown = set(options) - set(spec.options)
+    if unknown:
+        raise TypeError(f"{method} takes no option(s) {sorted(unknown)}")
+    config = preset_config(config or WorldModelConfig(), preset, lm)
+    parts = Parts(lm, config, preset, parser, episodic, semantic, library)
+    grounders = [build_grounder(kind, parts) for kind in spec.grounders]
+    if spec.signature is not None:
+        return spec.program(method, lm, config, grounders, signature=spec.signature, **options)
+    return spec.program(method, lm, config, grounders, **options)
