@@ -19,23 +19,24 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _common import shipped_dataset, table  # noqa: E402
 
 from worldevolver.evals.datasets.word2world import load_word2world  # noqa: E402
+from worldevolver.evals.envs.registry import get_spec, list_envs  # noqa: E402
 from worldevolver.lm import configure_cache, make_lm  # noqa: E402
-from worldevolver.memory.factorizers import factorizer_for, triple_jaccard  # noqa: E402
-from worldevolver.programs.factory import ENV_NAMES  # noqa: E402
+from worldevolver.memory.factorizers import triple_jaccard  # noqa: E402
 from worldevolver.programs.memory_programs import LLMFactorizer  # noqa: E402
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--env", default="alfworld", choices=("alfworld", "scienceworld"))
+    parser.add_argument("--env", default="alfworld", choices=list_envs())
     parser.add_argument("--n", type=int, default=30)
     parser.add_argument("--model", default="local/gemma-3-270m")
     args = parser.parse_args()
     configure_cache("live")
-    env_name = ENV_NAMES[args.env]
+    spec = get_spec(args.env)
+    env_name = spec.display_name
     texts = list(dict.fromkeys(s.next_observation for s in load_word2world(shipped_dataset(args.env)).steps()))
     texts = texts[: args.n]
-    g_parser = factorizer_for(env_name)
+    g_parser = spec.factorizer()
     g_llm = LLMFactorizer(make_lm(args.model), env_name).as_factorizer()
     start = time.perf_counter()
     pairs = [(g_parser.factorize(t), g_llm.factorize(t)) for t in texts]

@@ -26,17 +26,18 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 from _common import shipped_dataset, table  # noqa: E402
 
+from worldevolver.evals.components import build_rawm_library, make_embedder, world_model_for  # noqa: E402
 from worldevolver.evals.datasets.word2world import load_word2world  # noqa: E402
-from worldevolver.evals.predict import build_rawm_library, make_embedder, query_of, record_of  # noqa: E402
+from worldevolver.evals.envs.registry import get_spec, list_envs  # noqa: E402
+from worldevolver.evals.predict import query_of, record_of  # noqa: E402
 from worldevolver.lm import configure_cache, make_lm  # noqa: E402
 from worldevolver.lm import local as local_lm  # noqa: E402
 from worldevolver.lm.local import LocalEngine  # noqa: E402
-from worldevolver.programs.factory import build_world_model  # noqa: E402
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--env", default="alfworld", choices=("alfworld", "scienceworld"))
+    parser.add_argument("--env", default="alfworld", choices=list_envs())
     parser.add_argument("--n", type=int, default=40)
     parser.add_argument("--model", default="local/gemma-3-270m")
     parser.add_argument("--preset", default="fast", choices=("fast", "paper"))
@@ -50,7 +51,8 @@ def main() -> None:
     lm = make_lm(args.model, max_tokens=160)
     methods = args.methods.split(",")
     library = build_rawm_library(loaded.trajectories, make_embedder("minilm")) if "rawm-phi" in methods else None
-    programs = {m: build_world_model(m, lm, env=args.env, preset=args.preset, library=library) for m in methods}
+    spec = get_spec(args.env)
+    programs = {m: world_model_for(m, lm, spec, preset=args.preset, settings={}, library=library) for m in methods}
     wall = dict.fromkeys(methods, 0.0)
     cpu = dict.fromkeys(methods, 0.0)
     records = {m: [] for m in methods}
@@ -73,8 +75,8 @@ def main() -> None:
         rs = records[method]
         n = len(rs)
         rows.append([method, n, sum(r.exact_match for r in rs) / n, sum(r.token_f1 for r in rs) / n, wall[method] / n,
-                     cpu[method] / n, sum(r.llm_calls + r.update_llm_calls for r in rs) / n,
-                     sum(r.prompt_tokens for r in rs) / n, sum(r.completion_tokens for r in rs) / n])
+                     cpu[method] / n, sum(r.usage.llm_calls + r.update_usage.llm_calls for r in rs) / n,
+                     sum(r.usage.prompt_tokens for r in rs) / n, sum(r.usage.completion_tokens for r in rs) / n])
     print(f"{args.env}: first {len(steps)} transitions of {data}, {args.model}, preset {args.preset}, interleaved")
     print(table(["method", "n", "EM", "token F1", "wall s/tr", "CPU s/tr", "LLM calls/tr", "prompt tok/tr",
                  "compl. tok/tr"], rows))

@@ -23,6 +23,7 @@ from litellm import CustomLLM
 sys.path.insert(0, str(Path(__file__).parent))
 from _common import shipped_dataset, table  # noqa: E402
 
+from worldevolver.evals.envs.registry import list_envs  # noqa: E402
 from worldevolver.evals.predict import PredictConfig, PredictRun  # noqa: E402
 
 
@@ -58,7 +59,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=1000)
     parser.add_argument("--method", default="zero-shot")
-    parser.add_argument("--env", default="alfworld", choices=("alfworld", "scienceworld"))
+    parser.add_argument("--env", default="alfworld", choices=list_envs())
     args = parser.parse_args()
     litellm.custom_provider_map = [*litellm.custom_provider_map, {"provider": "echo", "custom_handler": EchoProvider()}]
     work = Path(tempfile.mkdtemp(prefix="replay_speed_"))

@@ -1,52 +1,23 @@
 """The ``worldevolver`` console script: one argparse entry point with subcommands.
 
-Subcommands live in the modules that own them; each module exposes
-``register(subparsers)`` and is listed in :data:`SUBCOMMAND_MODULES`.
+Subcommands live in the modules that own them; each module exposes ``register(subparsers)``
+and is listed in :data:`SUBCOMMAND_MODULES`.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import os
 import sys
 from collections.abc import Sequence
 
 from worldevolver import __version__
+from worldevolver.evals import cli_analysis, cli_build, cli_plan, cli_predict
+from worldevolver.lm.errors import CorruptCacheError, ProviderError
+from worldevolver.options import add_lm_options, lm_from_args
 
-# Modules that add subcommands; a module that is not importable is skipped with a note.
-SUBCOMMAND_MODULES = (
-    "worldevolver.evals.cli_build",
-    "worldevolver.evals.cli_predict",
-    "worldevolver.evals.cli_analysis",
-    "worldevolver.evals.cli_plan",
-)
-
-
-def add_lm_options(parser: argparse.ArgumentParser, *, default_model: str | None = None) -> None:
-    """The backbone and record/replay options every LLM-calling subcommand takes."""
-    from worldevolver.lm.factory import DEFAULT_CACHE_DIR, DEFAULT_MODEL
-    from worldevolver.lm.replay import CACHE_MODES
-
-    parser.add_argument("--model", default=default_model or DEFAULT_MODEL,
-                        help="litellm model string: local/gemma-3-270m (embedded), openai/..., hosted_vllm/...")
-    parser.add_argument("--api-base", default=None, help="endpoint for self-hosted servers (hosted_vllm/)")
-    parser.add_argument("--temperature", type=float, default=0.0, help="sampling temperature (paper: 0)")
-    parser.add_argument("--top-p", type=float, default=0.5, help="nucleus mass (paper: 0.5)")
-    parser.add_argument("--seed", type=int, default=42, help="sampling seed (paper: 42)")
-    parser.add_argument("--max-tokens", type=int, default=256, help="completion budget per call")
-    parser.add_argument("--cache-mode", choices=CACHE_MODES, default="live",
-                        help="live: call the model; record: call and store; replay: serve only from the store")
-    parser.add_argument("--cache-dir", default=str(DEFAULT_CACHE_DIR), help="record/replay store directory")
-
-
-def lm_from_args(args: argparse.Namespace):
-    """Configure record/replay and build the ``dspy.LM`` the options describe."""
-    from worldevolver.lm.factory import configure_cache, make_lm
-
-    configure_cache(args.cache_mode, args.cache_dir)
-    return make_lm(args.model, api_base=args.api_base, temperature=args.temperature, top_p=args.top_p,
-                   seed=args.seed, max_tokens=args.max_tokens)
+# Modules that add subcommands, in the order of the help listing.
+SUBCOMMAND_MODULES = (cli_build, cli_predict, cli_analysis, cli_plan)
 
 
 def _cmd_doctor(args: argparse.Namespace) -> int:
@@ -92,12 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_lm_options(ask)
     ask.set_defaults(func=_cmd_ask)
 
-    for name in SUBCOMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ImportError as exc:
-            print(f"note: subcommands of {name} unavailable: {exc}", file=sys.stderr)
-            continue
+    for module in SUBCOMMAND_MODULES:
         module.register(sub)
     return parser
 
@@ -111,7 +77,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except (FileNotFoundError, KeyError, ValueError) as exc:  # bad input: a clear message, not a traceback
+    except (FileNotFoundError, KeyError, ValueError, CorruptCacheError, ProviderError) as exc:
+        # bad input, a damaged store or a provider that cannot answer: a clear message, not a traceback
         if os.environ.get("WORLDEVOLVER_DEBUG") == "1":
             raise
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc

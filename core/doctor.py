@@ -95,7 +95,7 @@ def check_local_model() -> Check:
 
 
 def check_cpu() -> Check:
-    from worldevolver.lm.local import cpu_flags, use_extra_buffer_types
+    from worldevolver.lm.hardware import cpu_flags, use_extra_buffer_types
 
     flags = cpu_flags()
     shown = [f for f in ("avx2", "avx512f", "amx_tile", "amx_int8", "amx_bf16") if f in flags]

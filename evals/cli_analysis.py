@@ -8,7 +8,14 @@ import statistics
 import sys
 from pathlib import Path
 
-from worldevolver.evals.records import write_json_atomic
+from worldevolver.evals.cli_predict import add_predict_options
+from worldevolver.evals.envs.registry import list_envs
+from worldevolver.evals.predict import PredictConfig, PredictRun
+from worldevolver.evals.runs import RunDir
+from worldevolver.evals.summary import SweepRow, SweepSummary
+from worldevolver.lm.factory import DEFAULT_MODEL
+from worldevolver.memory.store import write_json_atomic
+from worldevolver.options import model_from_args
 
 
 def _ints(text: str) -> list[int]:
@@ -37,38 +44,40 @@ def sweep_cells(methods: list[str], k_episodic: list[int], k_semantic: list[int]
     return cells
 
 
-def _cmd_sweep(args: argparse.Namespace) -> int:
-    from worldevolver.evals.cli_predict import config_from_args
-    from worldevolver.evals.predict import PredictRun
+def _sd(xs: list[float]) -> float:
+    return statistics.stdev(xs) if len(xs) > 1 else 0.0
 
-    out = Path(args.out)
+
+def sweep_table(rows: list[SweepRow]) -> str:
+    """Markdown table of a sweep: mean ± std over deployment orders per (method, k_ME, k_MS)."""
+    groups: dict[tuple[str, int, int], list[SweepRow]] = {}
+    for r in rows:
+        groups.setdefault((r.method, r.k_episodic, r.k_semantic), []).append(r)
+    table = ["| method | k_ME | k_MS | orders | EM mean ± std | F1 mean ± std | s/transition |", "|" + "---|" * 7]
+    for (method, kme, kms), rs in groups.items():
+        em = [r.exact_match for r in rs]
+        f1 = [r.token_f1_mean for r in rs]
+        table.append(f"| {method} | {kme} | {kms} | {len(rs)} | {100 * statistics.mean(em):.2f} ± {100 * _sd(em):.2f} "
+                     f"| {100 * statistics.mean(f1):.2f} ± {100 * _sd(f1):.2f} "
+                     f"| {statistics.mean(r.seconds_per_transition or 0 for r in rs):.2f} |")
+    return "\n".join(table)
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    out = RunDir(args.out)
     rows = []
     cells = sweep_cells(args.methods.split(","), _ints(args.k_episodic_grid), _ints(args.k_semantic_grid),
                         _ints(args.order_seeds))
     for i, (method, kme, kms, seed) in enumerate(cells, start=1):
         print(f"[{i}/{len(cells)}] {method} k_ME={kme} k_MS={kms} order_seed={seed}", file=sys.stderr)
-        args.k_episodic, args.k_semantic, args.order_seed = kme, kms, seed
-        cfg = config_from_args(args, method, str(out / f"{method}-kme{kme}-kms{kms}-seed{seed}"))
+        cfg = model_from_args(PredictConfig, args, method=method, k_episodic=kme, k_semantic=kms, order_seed=seed,
+                              out=str(out / f"{method}-kme{kme}-kms{kms}-seed{seed}"))
         summary = PredictRun(cfg).run()
-        rows.append({"method": method, "k_episodic": kme, "k_semantic": kms, "order_seed": seed, "n": summary["n"],
-                     "exact_match": summary["exact_match"], "token_f1_mean": summary["token_f1_mean"],
-                     "seconds_per_transition": summary["cost"]["seconds_per_transition"]})
-    groups: dict[tuple, list[dict]] = {}
-    for r in rows:
-        groups.setdefault((r["method"], r["k_episodic"], r["k_semantic"]), []).append(r)
-    table = ["| method | k_ME | k_MS | orders | EM mean ± std | F1 mean ± std | s/transition |", "|" + "---|" * 7]
-    for (method, kme, kms), rs in groups.items():
-        em = [r["exact_match"] for r in rs]
-
-        def sd(xs: list[float]) -> float:
-            return statistics.stdev(xs) if len(xs) > 1 else 0.0
-
-        f1 = [r["token_f1_mean"] for r in rs]
-        table.append(f"| {method} | {kme} | {kms} | {len(rs)} | {100 * statistics.mean(em):.2f} ± {100 * sd(em):.2f} "
-                     f"| {100 * statistics.mean(f1):.2f} ± {100 * sd(f1):.2f} "
-                     f"| {statistics.mean(r['seconds_per_transition'] or 0 for r in rs):.2f} |")
-    text = "\n".join(table)
-    write_json_atomic(out / "summary.json", {"type": "sweep", "rows": rows, "table": text})
+        rows.append(SweepRow(method=method, k_episodic=kme, k_semantic=kms, order_seed=seed, n=summary["n"],
+                             exact_match=summary["exact_match"], token_f1_mean=summary["token_f1_mean"],
+                             seconds_per_transition=summary["cost"]["seconds_per_transition"]))
+    text = sweep_table(rows)
+    out.write_summary(SweepSummary(rows=rows, table=text))
     print(text)
     return 0
 
@@ -127,10 +136,8 @@ def _cmd_memory(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(subparsers) -> None:
+def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``report``, ``sweep``, ``calibrate`` and ``memory`` to the main CLI."""
-    from worldevolver.evals.cli_predict import add_predict_options
-
     report = subparsers.add_parser("report", help="paper-style tables and PNG plots for run folders")
     report.add_argument("runs", nargs="+", help="run folders holding summary.json")
     report.add_argument("--plots", default=None, help="folder for the PNG plots (default: the first run)")
@@ -142,14 +149,14 @@ def register(subparsers) -> None:
     sweep.add_argument("--k-semantic-grid", default="1,2,4", help="k_MS values (for methods with M_S)")
     sweep.add_argument("--order-seeds", default="0", help="deployment-order seeds, e.g. 0,1,2,3,4")
     sweep.add_argument("--out", default="runs/sweep")
-    add_predict_options(sweep)
-    sweep.set_defaults(func=_cmd_sweep, max_tokens=160)
+    add_predict_options(sweep, exclude=("method", "out"))
+    sweep.set_defaults(func=_cmd_sweep)
 
     calibrate = subparsers.add_parser("calibrate", help="choose tau for a cell from a prediction run")
     calibrate.add_argument("run", help="a predict run folder (its transitions.jsonl)")
-    calibrate.add_argument("--env", required=True, choices=("alfworld", "scienceworld"))
+    calibrate.add_argument("--env", required=True, choices=list_envs())
     calibrate.add_argument("--agent", required=True, choices=("react", "reflact"))
-    calibrate.add_argument("--model", default="local/gemma-3-270m")
+    calibrate.add_argument("--model", default=DEFAULT_MODEL, help="the backbone of the cell (the tau file's key)")
     calibrate.add_argument("--target-f1", type=float, default=0.8, help="mean token F1 the retained set must keep")
     calibrate.add_argument("--min-retained", type=int, default=10, help="at least this many predictions retained")
     calibrate.add_argument("--out", default="runs/taus.json", help="tau file that plan --tau-file reads")

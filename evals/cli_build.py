@@ -1,24 +1,19 @@
-"""``worldevolver build-transitions``: record Word2World transitions from real games.
-
-Wire into the main CLI with :func:`register`; also runnable as
-``python -m worldevolver.evals.cli_build build-transitions --env alfworld ...``.
-"""
+"""``worldevolver build-transitions``: record Word2World transitions from real games."""
 
 from __future__ import annotations
 
 import argparse
 import time
-from collections.abc import Sequence
 
-DEFAULT_SPLITS = {"alfworld": "valid_seen", "scienceworld": "dev"}
+from worldevolver.evals.envs.registry import get_spec, list_envs
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The ``build-transitions`` options."""
-    parser.add_argument("--env", required=True, choices=("alfworld", "scienceworld"))
-    parser.add_argument(
-        "--split", default=None, help="alfworld: train/valid_seen/valid_unseen; scienceworld: train/dev/test"
-    )
+    parser.add_argument("--env", required=True, choices=list_envs())
+    splits = "; ".join(f"{name}: {'/'.join(get_spec(name).splits)} (default {get_spec(name).default_split})"
+                       for name in list_envs())
+    parser.add_argument("--split", default=None, help=splits)
     parser.add_argument("--n", type=int, default=10, help="number of trajectories")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", required=True, help="output Word2World JSON file")
@@ -34,7 +29,7 @@ def run(args: argparse.Namespace) -> int:
 
     config = BuildConfig(
         env=args.env,
-        split=args.split or DEFAULT_SPLITS[args.env],
+        split=args.split or get_spec(args.env).default_split,
         n=args.n,
         seed=args.seed,
         off_plan_rate=args.off_plan_rate,
@@ -60,15 +55,3 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     add_arguments(parser)
     parser.set_defaults(func=run)
     return parser
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Standalone entry point."""
-    parser = argparse.ArgumentParser(prog="python -m worldevolver.evals.cli_build")
-    register(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    return args.func(args)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

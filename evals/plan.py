@@ -11,7 +11,7 @@ unless ``reset="task"`` clears them before each task.
 
 Foresight settings: ``world_model="none"`` (no world model); any registered world model
 (``itp-i`` runs as ``itp-i-plan``, the multi-step planning form); ``worldevolver`` is gated
-by τ (``tau``, else ``tau_file`` keyed by cell, else the paper's table, :data:`PAPER_TAU`)
+by τ (``tau``, else ``tau_file`` keyed by cell, else the paper's table, the spec's ``paper_tau``)
 unless ``foresight="always"`` (the "w/o F_t" variant: τ None). Baselines are always shown
 unless ``tau`` is given.
 
@@ -25,68 +25,85 @@ both files to the last checkpoint, reloads the memories and continues with the n
 from __future__ import annotations
 
 import json
-import math
 import time
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 from tqdm import tqdm
 
 from worldevolver.evals import plan_metrics as pm
-from worldevolver.evals.records import JsonlWriter, read_jsonl, write_json_atomic
-from worldevolver.lm.replay import ReplayMissError
+from worldevolver.evals.components import agent_for, build_rawm_library, make_embedder, world_model_for
+from worldevolver.evals.envs.registry import get_spec, list_envs
+from worldevolver.evals.envs.spec import EnvOptions
+from worldevolver.evals.records import JsonlWriter
+from worldevolver.evals.runs import RunDir
+from worldevolver.lm.replay import CacheMode, CorruptCacheError, ProviderError, ReplayMissError
+from worldevolver.options import Cli, lm_option
+from worldevolver.programs.agents import ExpertPolicy, agent_class, list_agents
+from worldevolver.programs.base import WorldModelConfig
+from worldevolver.programs.methods import preset_config
 from worldevolver.programs.planning import StepRecord, run_episode
 
 BASE_SEED = 42
-TASKSETS = {"alfworld": "alfworld_valid_unseen", "scienceworld": "scienceworld_test90"}
-# The paper's Table of selective-foresight thresholds (env, agent) per backbone family.
-PAPER_TAU: dict[str, dict[tuple[str, str], float]] = {
-    "gemma": {("alfworld", "react"): 1 - 1e-4, ("scienceworld", "react"): 1 - 1e-4,
-              ("alfworld", "reflact"): 1 - 1e-5, ("scienceworld", "reflact"): 1 - 1e-4},
-    "gpt": {("alfworld", "react"): 1 - 1e-6, ("scienceworld", "react"): 1 - 1e-4,
-            ("alfworld", "reflact"): 1 - 1e-6, ("scienceworld", "reflact"): 1 - 1e-3},
-}
+STEPS, TRIALS = "steps.jsonl", "trials.jsonl"
 GATED_METHODS = ("worldevolver", "worldevolver-memo")
 
 
 class PlanConfig(BaseModel):
-    """Settings of one planning run (also written into its summary)."""
+    """Settings of one planning run (also written into its summary); ``worldevolver plan``'s options."""
 
     model_config = ConfigDict(extra="forbid")
 
-    env: Literal["alfworld", "scienceworld"]
-    agent: str = "react"
-    world_model: str = "none"
-    model: str = "local/gemma-3-270m"
-    api_base: str | None = None
-    preset: Literal["paper", "fast"] = "fast"
-    layout: str | None = Field(None, description="agent and world-model prompt layout; default from the preset")
-    tasks: int | None = Field(None, ge=1, description="first N tasks of the set")
-    task_ids: list[str] | None = None
-    trials: int = Field(5, ge=1)
-    max_steps: int = Field(30, ge=1)
-    reset: Literal["none", "task"] = "none"
-    tau: float | None = None
-    tau_file: str | None = None
-    foresight: Literal["gated", "always"] = "gated"
-    expert_p: float = Field(0.0, ge=0.0, le=1.0)
+    env: Annotated[str, Cli(choices=list_envs)] = Field(
+        description="a registered environment (alfworld, scienceworld, textworld)")
+    agent: Annotated[str, Cli(choices=list_agents)] = Field(
+        "react", description="a registered agent (see --list-agents)")
+    world_model: str = Field("none", description="none, or a registered world model (worldevolver, zero-shot, itp-i, "
+                                                 "oracle, ...; see predict --list-methods)")
+    model: str = lm_option("model")
+    api_base: str | None = lm_option("api_base")
+    preset: Literal["fast", "paper"] = Field("fast", description="fast or paper, as for predict")
+    layout: Literal["paper", "completion"] | None = Field(
+        None, description="override the preset's prompt layout (agent and world model)")
+    tasks: int | None = Field(None, ge=1, description="first N tasks of the planning set")
+    task_ids: Annotated[list[str] | None, Cli(flag="--task-id")] = Field(
+        None, description="run only these task ids (repeatable)")
+    trials: int = Field(5, ge=1, description="L trials per task (paper: 5)")
+    max_steps: int = Field(30, ge=1, description="agent steps per trial (paper: 30)")
+    reset: Literal["none", "task"] = Field(
+        "none", description="task: clear the world model's memories before each task")
+    tau: Annotated[float | None, Cli(group="tau")] = Field(None, description="selective-foresight threshold")
+    tau_file: Annotated[str | None, Cli(group="tau")] = Field(None, description="JSON of τ keyed 'env|agent|model'")
+    foresight: Literal["gated", "always"] = Field(
+        "gated", description="always: show every prediction (WorldEvolver w/o F_t)")
+    expert_p: float = Field(0.0, ge=0.0, le=1.0, description="expert agent: random-action probability")
     corruption_rate: float = Field(0.3, ge=0.0, le=1.0, description="noisy-oracle corruption rate")
-    retry_temperature: float = 0.7
-    top_p: float = 0.5
-    agent_max_tokens: int = 128
-    wm_max_tokens: int = 160
-    history_token_budget: int = 2000
-    simplifications: str = Field("agentboard", description="ScienceWorld simplifications (agentboard = on)")
-    rawm_data: str | None = Field(None, description="Word2World file whose transitions form RAWM-phi's library")
+    retry_temperature: float = Field(0.7, description="temperature of trials >= 2")
+    top_p: float = lm_option("top_p")
+    agent_max_tokens: Annotated[int, Cli(flag="--max-tokens")] = Field(
+        128, description="the agent's completion budget per call")
+    wm_max_tokens: int = Field(160, description="the world model's completion budget per call")
+    history_token_budget: int = Field(2000, description="tokens of interaction history the agent is shown")
+    simplifications: str = Field(
+        "agentboard", description="ScienceWorld simplifications (agentboard: the AgentBoard set; '' for none)")
+    rawm_data: str | None = Field(
+        None, description="rawm-phi: Word2World file whose transitions form its fixed retrieval library")
     alfworld_expert: Literal["walkthrough", "planner"] | None = Field(
-        None, description="ALFWorld expert: stored walkthrough, or the PDDL planner (re-plans every step); "
-                          "default planner for the expert agent (it recovers from detours), else walkthrough")
-    out: str = "runs/plan"
-    cache_mode: Literal["live", "record", "replay"] = "live"
-    cache_dir: str | None = None
-    bootstrap_resamples: int = 10_000
-    progress: bool = True
+        None, description="ALFWorld expert: the stored walkthrough, or the planner re-planning every step "
+                          "(default: planner for --agent expert, else walkthrough)")
+    out: str | None = Field(None, description="run folder (default runs/plan/<env>-<agent>-<world model>)")
+    cache_mode: CacheMode = lm_option("cache_mode")
+    cache_dir: str | None = lm_option("cache_dir")
+    bootstrap_resamples: int = Field(10_000, description="bootstrap resamples of the 95% confidence intervals")
+    progress: bool = Field(True, description="show the progress bar")
+
+    @model_validator(mode="after")
+    def _default_out(self) -> PlanConfig:
+        if self.out is None:
+            noft = "-noft" if self.foresight == "always" else ""
+            self.out = f"runs/plan/{self.env}-{self.agent}-{self.world_model}{noft}"
+        return self
 
 
 class TrialRecord(BaseModel):
@@ -138,14 +155,18 @@ def resolve_tau(config: PlanConfig) -> float | None:
         if entry is None:
             raise KeyError(f"{config.tau_file} has no τ for cell ({config.env}, {config.agent}, {config.model})")
         return float(entry["tau"] if isinstance(entry, dict) else entry)
-    return PAPER_TAU[model_family(config.model)][(config.env, config.agent)]
+    table = get_spec(config.env).paper_tau.get(model_family(config.model), {})
+    if config.agent not in table:
+        raise KeyError(f"the paper has no τ for ({config.env}, {config.agent}); "
+                       "pass --tau, --tau-file or --foresight always")
+    return table[config.agent]
 
 
 def select_tasks(config: PlanConfig) -> list[Any]:
     """The planning tasks of this run (set order)."""
     from worldevolver.evals.datasets.tasksets import load_taskset
 
-    tasks = load_taskset(TASKSETS[config.env])
+    tasks = load_taskset(get_spec(config.env).taskset)
     if config.task_ids:
         by_id = {t.id: t for t in tasks}
         missing = [i for i in config.task_ids if i not in by_id]
@@ -155,13 +176,15 @@ def select_tasks(config: PlanConfig) -> list[Any]:
     return tasks[: config.tasks] if config.tasks else tasks
 
 
-def build_env(config: PlanConfig) -> Any:
-    from worldevolver.evals.envs import get_env
+def env_options(config: PlanConfig) -> EnvOptions:
+    """The environment options of a planning run."""
+    return EnvOptions(simplifications=config.simplifications, alfworld_expert=config.alfworld_expert)
 
-    if config.env == "scienceworld":
-        return get_env("scienceworld", simplifications=config.simplifications)
-    expert = config.alfworld_expert or ("planner" if config.agent == "expert" else "walkthrough")
-    return get_env(config.env, expert=expert)
+
+def build_env(config: PlanConfig) -> Any:
+    """The simulator the agent acts in."""
+    spec = get_spec(config.env)
+    return spec.make(**spec.planning_kwargs(env_options(config), config.agent == "expert"))
 
 
 class PlanRun:
@@ -176,8 +199,8 @@ class PlanRun:
     def __init__(self, config: PlanConfig, env: Any = None, agent: Any = None, world_model: Any = None,
                  tasks: list[Any] | None = None):
         self.config = config
-        self.out = Path(config.out)
-        self.out.mkdir(parents=True, exist_ok=True)
+        self.run_dir = RunDir(config.out)
+        self.out = self.run_dir.path
         self._env, self._agent, self._world_model, self._tasks = env, agent, world_model, tasks
         self._lm: Any = None
 
@@ -192,74 +215,33 @@ class PlanRun:
         return self._lm
 
     def layout(self) -> str:
-        from worldevolver.programs.factory import default_layout
-
-        return self.config.layout or default_layout(self.config.preset, self.lm())
+        return self.config.layout or preset_config(WorldModelConfig(), self.config.preset, self.lm()).layout
 
     def build_agent(self) -> Any:
-        from worldevolver.programs.agents import get_agent
-
         cfg = self.config
-        if cfg.agent == "expert":
-            return get_agent("expert", p=cfg.expert_p)
-        return get_agent(cfg.agent, lm=self.lm(), env=cfg.env, layout=self.layout(),
-                         max_tokens=cfg.agent_max_tokens, history_token_budget=cfg.history_token_budget,
-                         top_p=cfg.top_p)
+        lm = None if agent_class(cfg.agent) is ExpertPolicy else self.lm()
+        return agent_for(cfg.agent, lm, get_spec(cfg.env), layout=self.layout() if lm else "paper",
+                         expert_p=cfg.expert_p, max_tokens=cfg.agent_max_tokens,
+                         history_token_budget=cfg.history_token_budget, top_p=cfg.top_p)
 
     def build_world_model(self) -> Any:
-        import worldevolver.programs.oracle  # noqa: F401  (registers oracle, noisy-oracle)
-        from worldevolver.programs.factory import build_world_model
-
         cfg = self.config
         if cfg.world_model == "none":
             return None
-        tau = resolve_tau(cfg)
-        if cfg.world_model in ("oracle", "noisy-oracle"):
-            from worldevolver.programs.base import WorldModelConfig
-            from worldevolver.programs.factory import ENV_NAMES
-            from worldevolver.programs.oracle import NoisyOracleWorldModel, OracleWorldModel
-
-            wm_config = WorldModelConfig(env_name=ENV_NAMES[cfg.env], tau=tau)
-            env_kwargs = {"simplifications": cfg.simplifications} if cfg.env == "scienceworld" else {}
-            if cfg.world_model == "oracle":
-                return OracleWorldModel(None, wm_config, env_kwargs=env_kwargs)
-            return NoisyOracleWorldModel(None, wm_config, env_kwargs=env_kwargs, corruption_rate=cfg.corruption_rate)
         method = "itp-i-plan" if cfg.world_model == "itp-i" else cfg.world_model
         library = None
         if method == "rawm-phi":
             if not cfg.rawm_data:
                 raise ValueError("rawm-phi in planning needs --rawm-data (a Word2World file: its fixed library)")
             from worldevolver.evals.datasets.word2world import load_word2world
-            from worldevolver.evals.predict import build_rawm_library, make_embedder
 
             library = build_rawm_library(load_word2world(cfg.rawm_data).trajectories, make_embedder("minilm"))
-        return build_world_model(method, self.lm(), env=cfg.env, preset=cfg.preset, layout=self.layout(), tau=tau,
-                                 max_tokens=cfg.wm_max_tokens, library=library)
-
-    # -- checkpointing -------------------------------------------------------------------------------------------
-    @staticmethod
-    def memories(world_model: Any) -> dict[str, Any]:
-        return {name: getattr(world_model, name) for name in ("episodic", "semantic")
-                if world_model is not None and getattr(world_model, name, None) is not None}
-
-    def _load_memories(self, world_model: Any) -> None:
-        from worldevolver.memory.episodic import EpisodicMemory
-        from worldevolver.memory.semantic import SemanticMemory
-
-        current = self.memories(world_model)
-        if "episodic" in current and (self.out / "episodic.json").exists():
-            world_model.episodic = EpisodicMemory.load(self.out / "episodic.json", labels=current["episodic"].labels)
-        if "semantic" in current and (self.out / "semantic.json").exists():
-            old = current["semantic"]
-            world_model.semantic = SemanticMemory.load(self.out / "semantic.json", critic=old.critic,
-                                                       token_budget=old.token_budget)
-
-    def _checkpoint(self, world_model: Any, steps: JsonlWriter, trials: JsonlWriter, n_trials: int) -> None:
-        for name, memory in self.memories(world_model).items():
-            memory.save(self.out / f"{name}.json")
-        write_json_atomic(self.out / "state.json", {"trials_done": n_trials, "steps_bytes": steps.handle.tell(),
-                                                     "trials_bytes": trials.handle.tell(),
-                                                     "config": self.config.model_dump()})
+        settings: dict[str, Any] = {"tau": resolve_tau(cfg), "max_tokens": cfg.wm_max_tokens}
+        if cfg.layout:
+            settings["layout"] = cfg.layout
+        lm = None if method in ("oracle", "noisy-oracle") else self.lm()
+        return world_model_for(method, lm, get_spec(cfg.env), preset=cfg.preset, settings=settings, library=library,
+                               options=env_options(cfg), corruption_rate=cfg.corruption_rate)
 
     # -- run -----------------------------------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
@@ -271,15 +253,13 @@ class PlanRun:
         world_model = None if self._world_model is False else (
             self._world_model if self._world_model is not None else self.build_world_model())
 
-        state_path = self.out / "state.json"
-        state = json.loads(state_path.read_text()) if state_path.exists() else {}
+        state = self.run_dir.read_state()
         done = int(state.get("trials_done", 0))
-        trials, _ = read_jsonl(self.out / "trials.jsonl", TrialRecord)
-        trials = trials[:done]
+        trials = self.run_dir.read_records(TRIALS, TrialRecord, keep=done)
         if state:
-            self._load_memories(world_model)
-        steps_writer = JsonlWriter(self.out / "steps.jsonl", truncate_to=int(state.get("steps_bytes", 0)))
-        trials_writer = JsonlWriter(self.out / "trials.jsonl", truncate_to=int(state.get("trials_bytes", 0)))
+            self.run_dir.load_memories(world_model)
+        steps_writer = self.run_dir.writer(STEPS, truncate_to=int(state.get("steps_bytes", 0)))
+        trials_writer = self.run_dir.writer(TRIALS, truncate_to=int(state.get("trials_bytes", 0)))
         total = len(tasks) * cfg.trials
         bar = tqdm(total=total, initial=done, desc=f"plan {cfg.env}/{cfg.agent}/{cfg.world_model}", unit="trial",
                    disable=not cfg.progress, dynamic_ncols=True)
@@ -299,21 +279,25 @@ class PlanRun:
                     trials_writer.write(record)
                     trials.append(record)
                     index += 1
-                    self._checkpoint(world_model, steps_writer, trials_writer, index)
+                    self.run_dir.checkpoint(world_model, {"trials_done": index, "steps_bytes": steps_writer.tell(),
+                                                          "trials_bytes": trials_writer.tell(),
+                                                          "config": cfg.model_dump()})
                     bar.update(1)
                     bar.set_postfix(tasks=len(pm.by_task(trials)), sr=f"{pm.success_best_of_l(trials):.3f}",
                                     refresh=False)
-        except ReplayMissError as exc:
+        except (ReplayMissError, CorruptCacheError, ProviderError) as exc:  # nothing later can succeed
             raise SystemExit(f"stopped: {exc}\n{index} trial(s) done in {self.out}; the next run resumes") from exc
         finally:
             steps_writer.close()
             trials_writer.close()
             bar.close()
-        steps, _ = read_jsonl(self.out / "steps.jsonl", StepRecord)
-        summary = summarize_plan(trials, steps, config=cfg, tau=resolve_tau(cfg) if world_model is not None else None,
-                                 n_resamples=cfg.bootstrap_resamples)
-        write_json_atomic(self.out / "summary.json", summary)
-        return summary
+        steps = self.run_dir.read_records(STEPS, StepRecord)
+        spec = get_spec(cfg.env)
+        summary = pm.summarize_plan(trials, steps, config=cfg, progress_definition=spec.progress_definition,
+                                    strict_admissible=spec.strict_admissible, n_resamples=cfg.bootstrap_resamples,
+                                    tau=resolve_tau(cfg) if world_model is not None else None)
+        self.run_dir.write_summary(summary)
+        return summary.model_dump()
 
     def _run_trial(self, env: Any, agent: Any, world_model: Any, task: Any, trial: int,
                    steps_writer: JsonlWriter) -> TrialRecord:
@@ -322,45 +306,8 @@ class PlanRun:
         agent.set_sampling(temperature, seed)
         start = time.perf_counter()
         result, _ = run_episode(env, task.id, agent, world_model, trial=trial, max_steps=cfg.max_steps,
-                                on_step=steps_writer.write)
+                                on_step=steps_writer.write, is_rejection=get_spec(cfg.env).is_rejection)
         return TrialRecord(task_id=task.id, task_type=task.task_type, difficulty=task.difficulty, trial=trial,
                            seed=seed, temperature=temperature, won=result.won, progress=result.progress,
                            final_score=result.final_score, steps=result.steps,
                            latency_s=time.perf_counter() - start)
-
-
-def summarize_plan(trials: list[TrialRecord], steps: list[StepRecord], *, config: PlanConfig,
-                   tau: float | None = None, n_resamples: int = 10_000) -> dict[str, Any]:
-    """Every planning metric of a run (fractions in [0, 1])."""
-    lo, hi = pm.success_ci(trials, n_resamples=n_resamples, seed=0)
-    p_lo, p_hi = pm.bootstrap_ci(list(pm.task_progress(trials).values()), n_resamples, seed=0)
-    strict = config.env == "alfworld"
-    return {
-        "type": "plan",
-        "env": config.env,
-        "agent": config.agent,
-        "world_model": config.world_model,
-        "model": config.model,
-        "n_tasks": len(pm.by_task(trials)),
-        "n_trials": len(trials),
-        "n_steps": len(steps),
-        "success_rate": pm.success_best_of_l(trials),
-        "success_rate_ci95": [lo, hi],
-        "success_at_1": pm.success_at_1(trials),
-        "progress_rate": pm.progress_max(trials),
-        "progress_rate_ci95": [p_lo, p_hi],
-        "progress_definition": ("ScienceWorld score/100, max over steps and trials" if config.env == "scienceworld"
-                                else "ALFWorld best fraction of the goal's PDDL conditions satisfied (1.0 on a win; "
-                                     "evals/envs/alfworld_progress.py), max over steps and trials"),
-        "best_of_l_curve": pm.best_of_l_curve(trials, config.trials),
-        "by_task_type": pm.breakdown(trials, "task_type"),
-        "by_difficulty": pm.breakdown(trials, "difficulty"),
-        "grounding": pm.grounding(steps, strict_admissible=strict),
-        "exposure_rate": pm.exposure_rate(steps),
-        "action_change_rate": pm.action_change_rate(steps),
-        "agent_failures": sum(1 for s in steps if s.failed),
-        "overhead": pm.overhead(steps),
-        "tau": tau,
-        "log_tau": math.log(tau) if tau else None,
-        "config": config.model_dump(),
-    }

@@ -9,22 +9,28 @@ and every task-level rate weighs tasks equally.
 * success rate = best-of-L: a task counts once any of its first L trials won;
 * success@1: the first trial (trial 0) won;
 * progress rate (AgentBoard style): per task the max progress over its trials, averaged;
-  ScienceWorld progress = score / 100, ALFWorld progress = the env layer's binary score
-  (1 once won), so ALFWorld progress equals success;
+  progress is the environment's score in [0, 1] (its spec's ``progress_definition`` says which:
+  ScienceWorld score / 100, ALFWorld the best fraction of the goal's PDDL conditions);
 * grounding: among agent actions (``check valid actions`` excluded), the fraction the
-  environment accepted: executed, not answered ``Nothing happens.`` /
-  ``No known action matches that input.`` (nor ScienceWorld's ``Unknown action.`` /
-  ``Ambiguous request``), and — where the admissible list is exhaustive
-  (ALFWorld; ``strict_admissible``) — in the admissible list; a failed (unparsable) step counts as not accepted;
+  environment accepted: executed, not refused (a step's ``rejected``: the observation starts
+  with one of the spec's ``rejections``), and — where the admissible list is exhaustive (the
+  spec's ``strict_admissible``) — in the admissible list; a failed (unparsable) step counts as not accepted;
 * action-change rate: among steps where foresight was shown, the fraction with a1 ≠ a0.
+
+:func:`summarize_plan` gathers them into a :class:`PlanSummary`, the schema of a planning run's
+``summary.json``.
 """
 
 from __future__ import annotations
 
+import math
 import random
 from collections import defaultdict
 from collections.abc import Iterable, Mapping, Sequence
-from typing import Any
+from typing import Annotated, Any, Literal, Protocol
+
+import numpy as np
+from pydantic import BaseModel, Field
 
 
 def _get(row: Any, key: str, default: Any = None) -> Any:
@@ -81,14 +87,40 @@ def progress_max(trials: Iterable[Any]) -> float:
     return _mean(list(task_progress(trials).values()))
 
 
+def _resample_indices(seed: int, n: int, size: int) -> np.ndarray:
+    """``size`` draws of ``random.Random(seed).randrange(n)``, in order, computed with numpy.
+
+    ``randrange(n)`` takes the top ``k = n.bit_length()`` bits of one 32-bit Mersenne Twister word
+    (``getrandbits(k)``) and rejects values ≥ n; numpy's MT19937, started from the same state,
+    yields the same words, so the same filter gives the same indices.
+    """
+    words = random.Random(seed).getstate()[1]
+    generator = np.random.MT19937()
+    generator.state = {"bit_generator": "MT19937",
+                       "state": {"key": np.asarray(words[:-1], dtype=np.uint32), "pos": words[-1]}}
+    shift = np.uint64(32 - n.bit_length())
+    chunks, have = [], 0
+    while have < size:
+        draws = generator.random_raw(int((size - have) * 2 ** n.bit_length() / n) + 64) >> shift
+        kept = draws[draws < n]
+        chunks.append(kept)
+        have += kept.size
+    return np.concatenate(chunks)[:size].astype(np.intp)
+
+
 def bootstrap_ci(values: Sequence[float], n_resamples: int = 10_000, seed: int = 0,
                  confidence: float = 0.95) -> tuple[float, float]:
-    """Percentile bootstrap CI of the mean of task-level ``values`` (seeded)."""
+    """Percentile bootstrap CI of the mean of task-level ``values`` (seeded).
+
+    The numbers are those of the plain loop ``sorted(sum(values[rng.randrange(n)] for _ in range(n)) / n
+    for _ in range(n_resamples))`` with ``rng = random.Random(seed)``: the same draws, and a running
+    (left-to-right) sum per resample, so every mean is bit-identical.
+    """
     if not values:
         return 0.0, 0.0
-    rng = random.Random(seed)
     n = len(values)
-    means = sorted(sum(values[rng.randrange(n)] for _ in range(n)) / n for _ in range(n_resamples))
+    picks = np.asarray(values, dtype=np.float64)[_resample_indices(seed, n, n_resamples * n).reshape(n_resamples, n)]
+    means = np.sort(np.cumsum(picks, axis=1)[:, -1] / n)
     lo_index = int((1.0 - confidence) / 2.0 * n_resamples)
     hi_index = min(n_resamples - 1, int((1.0 + confidence) / 2.0 * n_resamples) - 1)
     return float(means[lo_index]), float(means[hi_index])
@@ -127,7 +159,11 @@ def exposure_rate(steps: Iterable[Any]) -> float:
 
 
 def overhead(steps: Iterable[Any]) -> dict[str, float]:
-    """Cost per agent step: WM invocations, WM-side and total LLM calls, retrieval ms, peak WM prompt tokens."""
+    """Cost per agent step.
+
+    WM invocations, WM-side, agent (``agent_usage.llm_calls``) and total LLM calls, retrieval ms per
+    retrieval, peak WM prompt tokens and seconds.
+    """
     rows = list(steps)
     n = len(rows)
     retrieval_calls = sum(int(_get(s, "retrieval_calls", 0) or 0) for s in rows)
@@ -135,7 +171,8 @@ def overhead(steps: Iterable[Any]) -> dict[str, float]:
         "agent_steps": float(n),
         "wm_invocations_per_step": sum(int(_get(s, "wm_invocations", 0) or 0) for s in rows) / n if n else 0.0,
         "wm_llm_calls_per_step": sum(int(_get(s, "wm_llm_calls", 0) or 0) for s in rows) / n if n else 0.0,
-        "agent_llm_calls_per_step": sum(int(_get(s, "agent_llm_calls", 0) or 0) for s in rows) / n if n else 0.0,
+        "agent_llm_calls_per_step": sum(int(_get(_get(s, "agent_usage") or {}, "llm_calls", 0) or 0)
+                                        for s in rows) / n if n else 0.0,
         "llm_calls_per_step": sum(int(_get(s, "llm_calls", 0) or 0) for s in rows) / n if n else 0.0,
         "retrieval_ms_per_call": (sum(float(_get(s, "retrieval_ms", 0.0) or 0.0) for s in rows) / retrieval_calls
                                   if retrieval_calls else 0.0),
@@ -153,3 +190,93 @@ def breakdown(trials: Iterable[Any], key: str) -> dict[str, dict[str, float]]:
     return {name: {"n_tasks": float(len(by_task(rows))), "success_rate": success_best_of_l(rows),
                    "success_at_1": success_at_1(rows), "progress_rate": progress_max(rows)}
             for name, rows in sorted(groups.items())}
+
+
+class TaskBreakdown(BaseModel):
+    """Planning rates of the tasks sharing one task type or difficulty."""
+
+    n_tasks: float
+    success_rate: float
+    success_at_1: float
+    progress_rate: float
+
+
+class PlanOverhead(BaseModel):
+    """Cost per agent step (see :func:`overhead`)."""
+
+    agent_steps: float
+    wm_invocations_per_step: float
+    wm_llm_calls_per_step: float
+    agent_llm_calls_per_step: float
+    llm_calls_per_step: float
+    retrieval_ms_per_call: float
+    peak_wm_prompt_tokens: float
+    latency_s_per_step: float
+
+
+class PlanSummary(BaseModel):
+    """The ``summary.json`` of a planning run (fractions in [0, 1])."""
+
+    type: Literal["plan"] = "plan"
+    env: str
+    agent: str
+    world_model: str
+    model: str
+    n_tasks: int
+    n_trials: int
+    n_steps: int
+    success_rate: float
+    success_rate_ci95: Annotated[list[float], Field(min_length=2, max_length=2)]
+    success_at_1: float
+    progress_rate: float
+    progress_rate_ci95: Annotated[list[float], Field(min_length=2, max_length=2)]
+    progress_definition: str
+    best_of_l_curve: list[float]
+    by_task_type: dict[str, TaskBreakdown]
+    by_difficulty: dict[str, TaskBreakdown]
+    grounding: float
+    exposure_rate: float
+    action_change_rate: float
+    agent_failures: int
+    overhead: PlanOverhead
+    tau: float | None
+    log_tau: float | None
+    config: dict[str, Any]
+
+
+class RunSettings(Protocol):
+    """What a summary reads of a run's settings (a :class:`~worldevolver.evals.plan.PlanConfig`)."""
+
+    env: str
+    agent: str
+    world_model: str
+    model: str
+    trials: int
+
+    def model_dump(self) -> dict[str, Any]: ...
+
+
+def summarize_plan(trials: Sequence[Any], steps: Sequence[Any], *, config: RunSettings, progress_definition: str,
+                   strict_admissible: bool, tau: float | None = None, n_resamples: int = 10_000) -> PlanSummary:
+    """Every planning metric of a run, from its trial and step tables.
+
+    Args:
+        progress_definition, strict_admissible: the environment's (its spec's), see :func:`grounding`.
+        tau: the selective-foresight threshold the run used (None: every prediction shown, or no world model).
+        n_resamples: bootstrap resamples of the 95% confidence intervals.
+    """
+    lo, hi = success_ci(trials, n_resamples=n_resamples, seed=0)
+    p_lo, p_hi = bootstrap_ci(list(task_progress(trials).values()), n_resamples, seed=0)
+    return PlanSummary(
+        env=config.env, agent=config.agent, world_model=config.world_model, model=config.model,
+        n_tasks=len(by_task(trials)), n_trials=len(trials), n_steps=len(steps),
+        success_rate=success_best_of_l(trials), success_rate_ci95=[lo, hi], success_at_1=success_at_1(trials),
+        progress_rate=progress_max(trials), progress_rate_ci95=[p_lo, p_hi],
+        progress_definition=progress_definition,
+        best_of_l_curve=best_of_l_curve(trials, config.trials),
+        by_task_type=breakdown(trials, "task_type"), by_difficulty=breakdown(trials, "difficulty"),
+        grounding=grounding(steps, strict_admissible=strict_admissible),
+        exposure_rate=exposure_rate(steps), action_change_rate=action_change_rate(steps),
+        agent_failures=sum(1 for s in steps if s.failed), overhead=overhead(steps),
+        tau=tau, log_tau=math.log(tau) if tau else None, config=config.model_dump(),
+    )

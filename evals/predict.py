@@ -16,69 +16,76 @@ so no transition is lost or duplicated.
 
 from __future__ import annotations
 
-import json
 import logging
 import random
 import sys
 import time
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 from tqdm import tqdm
 
+from worldevolver.evals.components import build_rawm_library, make_embedder, world_model_for
 from worldevolver.evals.datasets.word2world import Trajectory, TransitionStep, load_word2world
+from worldevolver.evals.envs.registry import get_spec, list_envs, resolve_shipped_set
 from worldevolver.evals.metrics import exact_match
-from worldevolver.evals.records import JsonlWriter, TransitionRecord, read_jsonl, write_json_atomic
+from worldevolver.evals.records import TransitionRecord
+from worldevolver.evals.runs import RunDir
 from worldevolver.evals.summary import summarize
-from worldevolver.lm.replay import ReplayMissError
-from worldevolver.memory.episodic import EpisodicMemory, Provenance, Transition
-from worldevolver.memory.semantic import SemanticMemory
-from worldevolver.programs.base import Query, WorldModelProgram
+from worldevolver.lm.replay import CacheMode, CorruptCacheError, ProviderError, ReplayMissError
+from worldevolver.options import Cli, lm_option
+from worldevolver.programs.base import Foresight, Query, UpdateReport, WorldModelProgram
 from worldevolver.text import token_f1
 
-SHIPPED_SETS = {
-    "alfworld-small": "alfworld_valid_seen_small.json",
-    "scienceworld-small": "scienceworld_dev_small.json",
-}
+TRANSITIONS = "transitions.jsonl"
 
 
 def resolve_data(data: str) -> str:
     """A data path, or the path of a transition set shipped in the package (``alfworld-small``, …)."""
-    if data in SHIPPED_SETS:
-        from importlib.resources import files
-
-        return str(files("worldevolver.evals") / "data" / SHIPPED_SETS[data])
-    return data
+    return resolve_shipped_set(data) or data
 
 
 class PredictConfig(BaseModel):
-    """Settings of one prediction run (also written into its summary)."""
+    """Settings of one prediction run (also written into its summary); ``worldevolver predict``'s options."""
 
     model_config = ConfigDict(extra="forbid")
 
-    data: str
-    env: Literal["alfworld", "scienceworld"]
-    method: str = "worldevolver"
-    model: str = "local/gemma-3-270m"
-    api_base: str | None = None
-    preset: Literal["paper", "fast"] = "fast"
-    layout: str | None = None
-    k_episodic: int = 5
-    k_semantic: int = 1
-    tau: float | None = None
-    history_turns: int = 0
-    order_seed: int | None = None
-    reset: Literal["none", "trajectory"] = "none"
-    limit: int | None = Field(None, ge=1)
-    max_tokens: int = 160
-    card_state_words: int | None = Field(None, description="words kept of each card's state (None: the preset's)")
-    out: str = "runs/predict"
+    data: str = Field(description="a Word2World JSON file, or a shipped set: alfworld-small, scienceworld-small")
+    env: Annotated[str, Cli(choices=list_envs)] = Field(
+        description="a registered environment (alfworld, scienceworld, textworld)")
+    method: str = Field("worldevolver", description="a registered world model (see --list-methods)")
+    model: str = lm_option("model")
+    api_base: str | None = lm_option("api_base")
+    preset: Literal["fast", "paper"] = Field(
+        "fast", description="fast: deterministic g and critic, completion layout on local models; "
+                            "paper: the paper's layout, LLM factorizer and critic")
+    layout: Literal["paper", "completion", "chat", "json"] | None = Field(
+        None, description="override the preset's prompt layout")
+    k_episodic: int = Field(5, description="k_ME, retrieved transitions (paper: 5)")
+    k_semantic: int = Field(1, description="k_MS, mismatches per critic batch (paper: 1)")
+    tau: float | None = Field(None, description="selective-foresight threshold (recorded only)")
+    history_turns: int = Field(0, description="h, past turns shown (paper: 0)")
+    order_seed: int | None = Field(None, description="shuffle trajectories with this seed")
+    reset: Literal["none", "trajectory"] = Field(
+        "none", description="trajectory: clear memories before each trajectory (the reset control)")
+    limit: int | None = Field(None, ge=1, description="evaluate at most N transitions")
+    max_tokens: int = lm_option("max_tokens", 160)
+    card_state_words: int | None = Field(
+        None, description="words kept of each retrieved card's state (default: fast 12, paper whole)")
+    out: str | None = Field(None, description="run folder (default runs/predict/<env>-<method>)")
     memory: str | None = Field(None, description="folder with episodic.json / semantic.json to start from")
-    cache_mode: Literal["live", "record", "replay"] = "live"
-    cache_dir: str | None = None
-    embedder: str | None = Field("minilm", description="cosine metric / RAWM embedder: minilm, none, or litellm")
-    progress: bool = True
+    cache_mode: CacheMode = lm_option("cache_mode")
+    cache_dir: str | None = lm_option("cache_dir")
+    embedder: str | None = Field(
+        "minilm", description="cosine metric and RAWM-phi embeddings: minilm (offline), none, or a litellm model")
+    progress: bool = Field(True, description="show the progress bar")
+
+    @model_validator(mode="after")
+    def _default_out(self) -> PredictConfig:
+        if self.out is None:
+            self.out = f"runs/predict/{self.env}-{self.method}"
+        return self
 
 
 def ordered_trajectories(trajectories: list[Trajectory], order_seed: int | None) -> list[Trajectory]:
@@ -96,45 +103,20 @@ def query_of(step: TransitionStep) -> Query:
                  trajectory_id=step.trajectory_id, step=step.step)
 
 
-def record_of(index: int, step: TransitionStep, foresight: Any, report: Any) -> TransitionRecord:
+def record_of(index: int, step: TransitionStep, foresight: Foresight, report: UpdateReport) -> TransitionRecord:
     """Score one prediction and pack everything logged about it."""
+    grounding = foresight.grounding
     return TransitionRecord(
         index=index, trajectory_id=step.trajectory_id, step=step.step, task_type=step.task_type, action=step.action,
         prediction=foresight.prediction, gold=step.next_observation,
         exact_match=exact_match(foresight.prediction, step.next_observation),
         token_f1=token_f1(foresight.prediction, step.next_observation),
         confidence=foresight.confidence, mean_logprob=foresight.mean_logprob,
-        confidence_source=foresight.confidence_source, visible=foresight.visible,
-        llm_calls=foresight.llm_calls, prompt_tokens=foresight.prompt_tokens,
-        completion_tokens=foresight.completion_tokens, update_llm_calls=report.llm_calls,
-        update_prompt_tokens=report.prompt_tokens, update_completion_tokens=report.completion_tokens,
-        latency_s=foresight.latency_s, update_latency_s=report.latency_s,
-        retrieval_ms=foresight.grounding.retrieval_ms, retrieved=foresight.grounding.retrieved[:1],
-        retrieved_next=foresight.grounding.retrieved_next[:1],
-        rule_keys=foresight.grounding.rule_keys, mismatch=report.mismatch, critic_ran=report.critic_ran,
-        failed=foresight.failed, failure=foresight.failure, update_failures=report.failures,
-        extra=foresight.extra)
-
-
-def make_embedder(name: str | None) -> Any:
-    """The embedder for the cosine metric and RAWM-φ (None or ``none`` disables cosine)."""
-    if not name or name == "none":
-        return None
-    from worldevolver.lm.factory import DEFAULT_CACHE_DIR
-    from worldevolver.memory.embeddings import make_embedder as build
-
-    return build(name, cache_dir=DEFAULT_CACHE_DIR.parent / "embeddings")
-
-
-def build_rawm_library(trajectories: list[Trajectory], embedder: Any) -> Any:
-    """RAWM-φ's fixed library: every transition of the evaluation set, embedded once."""
-    from worldevolver.memory.rawm_library import RAWMLibrary
-
-    transitions = [Transition(observation=s.observation, action=s.action, next_observation=s.next_observation,
-                              goal=s.task, task_type=s.task_type,
-                              provenance=Provenance(trajectory_id=s.trajectory_id, step=s.step, source="library"))
-                   for t in trajectories for s in t.steps()]
-    return RAWMLibrary(transitions, embedder)
+        confidence_source=foresight.confidence_source, visible=foresight.visible, usage=foresight.usage,
+        update_usage=report.usage, retrieval_ms=grounding.retrieval_ms, retrieved=grounding.retrieved[:1],
+        retrieved_next=grounding.retrieved_next[:1], rule_keys=grounding.rule_keys, mismatch=report.mismatch,
+        critic_ran=report.critic_ran, failed=foresight.failed, failure=foresight.failure,
+        update_failures=report.failures, extra=foresight.extra)
 
 
 class PredictRun:
@@ -142,45 +124,19 @@ class PredictRun:
 
     def __init__(self, config: PredictConfig, program: WorldModelProgram | None = None):
         self.config = config
-        self.out = Path(config.out)
-        self.out.mkdir(parents=True, exist_ok=True)
+        self.run_dir = RunDir(config.out)
+        self.out = self.run_dir.path
         self._program = program
 
     @property
     def transitions_path(self) -> Path:
-        return self.out / "transitions.jsonl"
-
-    def _memories(self, program: WorldModelProgram) -> dict[str, Any]:
-        found = {}
-        for name in ("episodic", "semantic"):
-            memory = getattr(program, name, None)
-            if memory is not None:
-                found[name] = memory
-        return found
-
-    def _load_memories(self, program: WorldModelProgram, folder: Path) -> None:
-        """Replace the program's memories with those saved in ``folder`` (the critic is kept)."""
-        current = self._memories(program)
-        if "episodic" in current and (folder / "episodic.json").exists():
-            program.episodic = EpisodicMemory.load(folder / "episodic.json", labels=current["episodic"].labels)
-        if "semantic" in current and (folder / "semantic.json").exists():
-            old = current["semantic"]
-            program.semantic = SemanticMemory.load(folder / "semantic.json", critic=old.critic,
-                                                   token_budget=old.token_budget)
-
-    def _checkpoint(self, program: WorldModelProgram, n_records: int, good_bytes: int, trajectories: int) -> None:
-        for name, memory in self._memories(program).items():
-            memory.save(self.out / f"{name}.json")
-        write_json_atomic(self.out / "state.json", {"n_records": n_records, "bytes": good_bytes,
-                                                     "trajectories_done": trajectories,
-                                                     "config": self.config.model_dump()})
+        return self.run_dir / TRANSITIONS
 
     def build_program(self, trajectories: list[Trajectory]) -> WorldModelProgram:
         """The configured world model (RAWM-φ gets its library from the evaluation set)."""
         if self._program is not None:
             return self._program
         from worldevolver.lm.factory import configure_cache, make_lm
-        from worldevolver.programs.factory import build_world_model
 
         cfg = self.config
         configure_cache(cfg.cache_mode, cfg.cache_dir) if cfg.cache_dir else configure_cache(cfg.cache_mode)
@@ -188,10 +144,14 @@ class PredictRun:
         library = None
         if cfg.method == "rawm-phi":  # RAWM-φ always needs an embedding space, even when cosine is off
             library = build_rawm_library(trajectories, make_embedder(cfg.embedder) or make_embedder("minilm"))
-        return build_world_model(cfg.method, lm, env=cfg.env, preset=cfg.preset, layout=cfg.layout,
-                                 k_episodic=cfg.k_episodic, k_semantic=cfg.k_semantic, tau=cfg.tau,
-                                 history_turns=cfg.history_turns, library=library, max_tokens=cfg.max_tokens,
-                                 card_state_words="preset" if cfg.card_state_words is None else cfg.card_state_words)
+        settings = {"k_episodic": cfg.k_episodic, "k_semantic": cfg.k_semantic, "tau": cfg.tau,
+                    "history_turns": cfg.history_turns, "max_tokens": cfg.max_tokens}
+        if cfg.layout:
+            settings["layout"] = cfg.layout
+        if cfg.card_state_words is not None:
+            settings["card_state_words"] = cfg.card_state_words
+        return world_model_for(cfg.method, lm, get_spec(cfg.env), preset=cfg.preset, settings=settings,
+                               library=library)
 
     def run(self) -> dict[str, Any]:
         """Run (or resume) to the end and write ``summary.json``; returns the summary."""
@@ -205,19 +165,14 @@ class PredictRun:
         trajectories = ordered_trajectories(loaded.trajectories, cfg.order_seed)
         program = self.build_program(loaded.trajectories)
 
-        state_path = self.out / "state.json"
-        state = json.loads(state_path.read_text()) if state_path.exists() else {}
+        # Resume from the last checkpoint; records without one (no state.json yet) are started over.
+        state = self.run_dir.read_state()
         done_trajectories = int(state.get("trajectories_done", 0))
-        keep_bytes = int(state.get("bytes", 0))
-        records, _ = read_jsonl(self.transitions_path)
-        records = records[: int(state.get("n_records", 0))]
+        records = self.run_dir.read_records(TRANSITIONS, TransitionRecord, keep=int(state.get("n_records", 0)))
         if state:
-            self._load_memories(program, self.out)
+            self.run_dir.load_memories(program)
         elif cfg.memory:
-            self._load_memories(program, Path(cfg.memory))
-        elif self.transitions_path.exists():
-            keep_bytes = 0  # records without a checkpoint: start over
-            records = []
+            self.run_dir.load_memories(program, cfg.memory)
 
         total = sum(len(t) for t in trajectories)
         if cfg.limit is not None:
@@ -226,7 +181,7 @@ class PredictRun:
                    disable=not cfg.progress, dynamic_ncols=True)
         em_sum = sum(r.exact_match for r in records)
         index = len(records)
-        writer = JsonlWriter(self.transitions_path, truncate_to=keep_bytes)
+        writer = self.run_dir.writer(TRANSITIONS, truncate_to=int(state.get("bytes", 0)))
         try:
             for t_index, trajectory in enumerate(trajectories):
                 if t_index < done_trajectories:
@@ -251,8 +206,9 @@ class PredictRun:
                     bar.update(1)
                     bar.set_postfix(em=f"{em_sum / index:.3f}", refresh=False)
                 if complete:  # a trajectory cut by --limit is redone in full on the next run
-                    self._checkpoint(program, len(records), writer.handle.tell(), t_index + 1)
-        except ReplayMissError as exc:
+                    self.run_dir.checkpoint(program, {"n_records": len(records), "bytes": writer.tell(),
+                                                      "trajectories_done": t_index + 1, "config": cfg.model_dump()})
+        except (ReplayMissError, CorruptCacheError, ProviderError) as exc:  # nothing later can succeed
             bar.close()
             writer.close()
             raise SystemExit(f"stopped: {exc}\n{len(records)} transition(s) kept in {self.transitions_path}; "
@@ -263,9 +219,9 @@ class PredictRun:
         start = time.perf_counter()
         records = records[:total]  # a resumed run whose earlier --limit was larger reports the first N
         summary = summarize(records, run=self.run_info(), embedder=make_embedder(cfg.embedder))
-        summary["summary_seconds"] = time.perf_counter() - start
-        write_json_atomic(self.out / "summary.json", summary)
-        return summary
+        summary.summary_seconds = time.perf_counter() - start
+        self.run_dir.write_summary(summary)
+        return summary.model_dump()
 
     def run_info(self) -> dict[str, Any]:
         return {"config": self.config.model_dump(), "method": self.config.method, "model": self.config.model,

@@ -1,4 +1,4 @@
-"""Typed, logged records of prediction runs, and crash-safe JSONL I/O."""
+"""Typed, logged records of prediction runs, and crash-safe JSONL I/O (JSON files: :mod:`worldevolver.memory.store`)."""
 
 from __future__ import annotations
 
@@ -8,6 +8,8 @@ from pathlib import Path
 from typing import Any
 
 from pydantic import BaseModel, Field, ValidationError
+
+from worldevolver.lm.usage import Usage
 
 
 class TransitionRecord(BaseModel):
@@ -26,14 +28,8 @@ class TransitionRecord(BaseModel):
     mean_logprob: float | None = None
     confidence_source: str = "unavailable"
     visible: bool = True
-    llm_calls: int = 0
-    prompt_tokens: int = 0
-    completion_tokens: int = 0
-    update_llm_calls: int = 0
-    update_prompt_tokens: int = 0
-    update_completion_tokens: int = 0
-    latency_s: float = 0.0
-    update_latency_s: float = 0.0
+    usage: Usage = Field(default_factory=Usage, description="the prediction's LLM calls, tokens and wall time")
+    update_usage: Usage = Field(default_factory=Usage, description="the memory update's (factorizer, critic)")
     retrieval_ms: float = 0.0
     retrieved: list[str] = Field(default_factory=list, description="provenance id of the top-1 retrieved transition")
     retrieved_next: list[str] = Field(default_factory=list)
@@ -86,6 +82,10 @@ class JsonlWriter:
         self.handle.flush()
         os.fsync(self.handle.fileno())
 
+    def tell(self) -> int:
+        """Bytes written so far (the offset a checkpoint stores to truncate back to)."""
+        return self.handle.tell()
+
     def close(self) -> None:
         self.handle.close()
 
@@ -94,13 +94,3 @@ class JsonlWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def write_json_atomic(path: str | Path, payload: Any) -> Path:
-    """Write JSON to ``path`` atomically (temp file in the same folder, then rename)."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(f".{p.name}.tmp")
-    tmp.write_text(json.dumps(payload, indent=2, ensure_ascii=False, default=str) + "\n")
-    os.replace(tmp, p)
-    return p

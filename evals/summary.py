@@ -1,47 +1,178 @@
-"""Summaries of prediction runs, computed only from their transition records (so they can be recomputed)."""
+"""Summaries of prediction runs, computed only from their transition records (so they can be recomputed).
+
+:class:`PredictSummary` is the schema of a prediction run's ``summary.json`` (its ``model_dump()`` is the
+file's content, key for key); :class:`SweepSummary` is that of a sweep folder.
+"""
 
 from __future__ import annotations
 
 from collections import OrderedDict, defaultdict
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Literal
+
+from pydantic import BaseModel, model_serializer
 
 from worldevolver.evals.metrics import c_index, cosine_similarities, ece_f1, micro_f1, retention_curve, safe_mean
 from worldevolver.evals.records import TransitionRecord
 from worldevolver.text import normalize
 
 
-def _block(records: Sequence[TransitionRecord]) -> dict[str, Any]:
+class Scores(BaseModel):
+    """EM and token F1 of a set of transitions."""
+
+    n: int
+    exact_match: float
+    token_f1_mean: float
+    token_f1_micro: float
+
+
+class MacroScores(BaseModel):
+    """EM and token F1 averaged over trajectories (each trajectory weighs the same)."""
+
+    n_trajectories: int
+    exact_match: float | None
+    token_f1_mean: float | None
+
+
+class TrajectoryEM(BaseModel):
+    trajectory_id: str
+    exact_match: float
+
+
+class RetentionPoint(BaseModel):
+    """EM and F1 of the ``fraction`` most confident predictions."""
+
+    fraction: float
+    n: int
+    exact_match: float
+    token_f1_mean: float
+    min_confidence: float | None
+
+
+class Calibration(BaseModel):
+    n_with_confidence: int
+    sources: list[str]
+    retention: list[RetentionPoint]
+    ece_f1: float | None
+    f1_c_index: float | None
+    visible_fraction: float | None
+
+
+class RetrievalAccuracy(BaseModel):
+    """Top-1 retrieved next observation equal to the gold one, over retrieving steps and over all."""
+
+    n_retrieved: int
+    accuracy: float | None
+    accuracy_over_all: float | None
+
+
+class PredictCost(BaseModel):
+    seconds_per_transition: float | None
+    predict_seconds_per_transition: float | None
+    total_seconds: float | int
+    llm_calls_per_transition: float | None
+    predict_llm_calls_per_transition: float | None
+    prompt_tokens_per_transition: float | None
+    completion_tokens_per_transition: float | None
+    peak_prompt_tokens_per_call: int
+    retrieval_ms_per_call: float | None
+
+
+class Failures(BaseModel):
+    n: int
+    examples: list[str | None]
+    update_failures: int
+    update_examples: list[str]
+
+
+class MemoryActivity(BaseModel):
+    critic_runs: int
+    mismatches: int
+    steps_with_rules_shown: int
+
+
+class PredictSummary(BaseModel):
+    """The ``summary.json`` of a prediction run.
+
+    ``cosine_similarity`` (only with an embedder) and ``summary_seconds`` (set by the runner) are left
+    out of the dump when unset, as they are absent from the file then.
+    """
+
+    type: Literal["predict"] = "predict"
+    config: dict[str, Any]
+    method: str
+    model: str
+    env: str
+    preset: str
+    n: int
+    exact_match: float
+    token_f1_mean: float
+    token_f1_micro: float
+    macro_over_trajectories: MacroScores
+    trajectory_em_in_order: list[TrajectoryEM]
+    per_task_type: dict[str, Scores]
+    cosine_similarity: float | None = None
+    calibration: Calibration
+    top1_retrieval: RetrievalAccuracy
+    cost: PredictCost
+    failures: Failures
+    memory: MemoryActivity
+    summary_seconds: float | None = None
+
+    @model_serializer(mode="wrap")
+    def _drop_unset_optionals(self, handler: Any) -> dict[str, Any]:
+        data = handler(self)
+        for key in ("cosine_similarity", "summary_seconds"):
+            if data.get(key) is None:
+                data.pop(key, None)
+        return data
+
+
+class SweepRow(BaseModel):
+    """One cell of a sweep: a method at (k_ME, k_MS) under one deployment order."""
+
+    method: str
+    k_episodic: int
+    k_semantic: int
+    order_seed: int
+    n: int
+    exact_match: float
+    token_f1_mean: float
+    seconds_per_transition: float | None
+
+
+class SweepSummary(BaseModel):
+    """The ``summary.json`` of a sweep folder: its rows and the rendered table."""
+
+    type: Literal["sweep"] = "sweep"
+    rows: list[SweepRow]
+    table: str
+
+
+def _block(records: Sequence[TransitionRecord]) -> Scores:
     n = len(records)
-    return {
-        "n": n,
-        "exact_match": sum(r.exact_match for r in records) / n if n else 0.0,
-        "token_f1_mean": sum(r.token_f1 for r in records) / n if n else 0.0,
-        "token_f1_micro": micro_f1((r.prediction, r.gold) for r in records),
-    }
+    return Scores(n=n, exact_match=sum(r.exact_match for r in records) / n if n else 0.0,
+                  token_f1_mean=sum(r.token_f1 for r in records) / n if n else 0.0,
+                  token_f1_micro=micro_f1((r.prediction, r.gold) for r in records))
 
 
-def top1_retrieval_accuracy(records: Sequence[TransitionRecord]) -> dict[str, Any]:
+def top1_retrieval_accuracy(records: Sequence[TransitionRecord]) -> RetrievalAccuracy:
     """Share of steps whose top-1 retrieved next observation equals the gold one (normalised)."""
     with_hits = [r for r in records if r.retrieved_next]
     hits = sum(normalize(r.retrieved_next[0]) == normalize(r.gold) for r in with_hits)
-    return {"n_retrieved": len(with_hits), "accuracy": hits / len(with_hits) if with_hits else None,
-            "accuracy_over_all": hits / len(records) if records else None}
+    return RetrievalAccuracy(n_retrieved=len(with_hits), accuracy=hits / len(with_hits) if with_hits else None,
+                             accuracy_over_all=hits / len(records) if records else None)
 
 
-def summarize(records: Sequence[TransitionRecord], run: dict[str, Any] | None = None,
-              embedder: Any = None) -> dict[str, Any]:
-    """The ``summary.json`` of a prediction run.
+def summarize(records: Sequence[TransitionRecord], run: dict[str, Any], embedder: Any = None) -> PredictSummary:
+    """The summary of a prediction run.
 
     Args:
         records: the run's transition records, in deployment order.
-        run: run metadata (method, model, data, settings) copied into the summary.
+        run: run metadata copied into the summary: ``config``, ``method``, ``model``, ``env``, ``preset``.
         embedder: when given, cosine similarity of predictions and golds is included.
     """
-    summary: dict[str, Any] = {"type": "predict", **(run or {})}
-    summary.update(_block(records))
     n = len(records)
-
     by_traj: OrderedDict[str, list[TransitionRecord]] = OrderedDict()
     by_type: dict[str, list[TransitionRecord]] = defaultdict(list)
     for r in records:
@@ -49,49 +180,50 @@ def summarize(records: Sequence[TransitionRecord], run: dict[str, Any] | None = 
         by_type[r.task_type or "unknown"].append(r)
     traj_em = [sum(r.exact_match for r in rs) / len(rs) for rs in by_traj.values()]
     traj_f1 = [sum(r.token_f1 for r in rs) / len(rs) for rs in by_traj.values()]
-    summary["macro_over_trajectories"] = {"n_trajectories": len(by_traj), "exact_match": safe_mean(traj_em),
-                                          "token_f1_mean": safe_mean(traj_f1)}
-    summary["trajectory_em_in_order"] = [{"trajectory_id": t, "exact_match": em}
-                                         for t, em in zip(by_traj, traj_em, strict=True)]
-    summary["per_task_type"] = {t: _block(rs) for t, rs in sorted(by_type.items())}
 
+    cosine = None
     if embedder is not None and records:
         cos = cosine_similarities(embedder, [r.prediction for r in records], [r.gold for r in records])
-        summary["cosine_similarity"] = sum(cos) / len(cos)
+        cosine = sum(cos) / len(cos)
 
     confidences = [r.confidence for r in records]
     ems = [r.exact_match for r in records]
     f1s = [r.token_f1 for r in records]
-    summary["calibration"] = {
-        "n_with_confidence": sum(c is not None for c in confidences),
-        "sources": sorted({r.confidence_source for r in records}),
-        "retention": retention_curve(confidences, ems, f1s),
-        "ece_f1": ece_f1(confidences, f1s),
-        "f1_c_index": c_index(confidences, f1s),
-        "visible_fraction": sum(r.visible for r in records) / n if n else None,
-    }
-    summary["top1_retrieval"] = top1_retrieval_accuracy(records)
-
-    seconds = [r.latency_s + r.update_latency_s for r in records]
-    calls = [r.llm_calls + r.update_llm_calls for r in records]
+    usage = [r.usage for r in records]
+    total = [r.usage + r.update_usage for r in records]
     retrieval = [r.retrieval_ms for r in records if r.retrieved_next or r.retrieval_ms > 0]
-    summary["cost"] = {
-        "seconds_per_transition": safe_mean(seconds),
-        "predict_seconds_per_transition": safe_mean(r.latency_s for r in records),
-        "total_seconds": sum(seconds),
-        "llm_calls_per_transition": safe_mean(calls),
-        "predict_llm_calls_per_transition": safe_mean(r.llm_calls for r in records),
-        "prompt_tokens_per_transition": safe_mean(r.prompt_tokens + r.update_prompt_tokens for r in records),
-        "completion_tokens_per_transition": safe_mean(
-            r.completion_tokens + r.update_completion_tokens for r in records),
-        "peak_prompt_tokens_per_call": max((r.prompt_tokens for r in records), default=0),
-        "retrieval_ms_per_call": safe_mean(retrieval),
-    }
-    summary["failures"] = {"n": sum(r.failed for r in records),
-                           "examples": [r.failure for r in records if r.failed][:5],
-                           "update_failures": sum(bool(r.update_failures) for r in records),
-                           "update_examples": [f for r in records for f in r.update_failures][:5]}
-    summary["memory"] = {"critic_runs": sum(r.critic_ran for r in records),
-                         "mismatches": sum(bool(r.mismatch) for r in records),
-                         "steps_with_rules_shown": sum(bool(r.rule_keys) for r in records)}
-    return summary
+    return PredictSummary(
+        **run,
+        **_block(records).model_dump(),
+        macro_over_trajectories=MacroScores(n_trajectories=len(by_traj), exact_match=safe_mean(traj_em),
+                                            token_f1_mean=safe_mean(traj_f1)),
+        trajectory_em_in_order=[TrajectoryEM(trajectory_id=t, exact_match=em)
+                                for t, em in zip(by_traj, traj_em, strict=True)],
+        per_task_type={t: _block(rs) for t, rs in sorted(by_type.items())},
+        cosine_similarity=cosine,
+        calibration=Calibration(
+            n_with_confidence=sum(c is not None for c in confidences),
+            sources=sorted({r.confidence_source for r in records}),
+            retention=[RetentionPoint(**row) for row in retention_curve(confidences, ems, f1s)],
+            ece_f1=ece_f1(confidences, f1s),
+            f1_c_index=c_index(confidences, f1s),
+            visible_fraction=sum(r.visible for r in records) / n if n else None),
+        top1_retrieval=top1_retrieval_accuracy(records),
+        cost=PredictCost(
+            seconds_per_transition=safe_mean(u.latency_s for u in total),
+            predict_seconds_per_transition=safe_mean(u.latency_s for u in usage),
+            total_seconds=sum(u.latency_s for u in total),
+            llm_calls_per_transition=safe_mean(u.llm_calls for u in total),
+            predict_llm_calls_per_transition=safe_mean(u.llm_calls for u in usage),
+            prompt_tokens_per_transition=safe_mean(u.prompt_tokens for u in total),
+            completion_tokens_per_transition=safe_mean(u.completion_tokens for u in total),
+            peak_prompt_tokens_per_call=max((u.prompt_tokens for u in usage), default=0),
+            retrieval_ms_per_call=safe_mean(retrieval)),
+        failures=Failures(n=sum(r.failed for r in records),
+                          examples=[r.failure for r in records if r.failed][:5],
+                          update_failures=sum(bool(r.update_failures) for r in records),
+                          update_examples=[f for r in records for f in r.update_failures][:5]),
+        memory=MemoryActivity(critic_runs=sum(r.critic_ran for r in records),
+                              mismatches=sum(bool(r.mismatch) for r in records),
+                              steps_with_rules_shown=sum(bool(r.rule_keys) for r in records)),
+    )

@@ -64,13 +64,44 @@ def test_calibrate_writes_tau_keyed_by_cell(tmp_path):
 def test_report_renders_planning_runs(tmp_path, capsys):
     run = tmp_path / "plan"
     run.mkdir()
-    summary = {"type": "plan", "env": "alfworld", "agent": "react", "world_model": "worldevolver", "n_tasks": 2,
-               "success_rate": 0.5, "success_rate_ci95": [0.0, 1.0], "success_at_1": 0.5, "progress_rate": 0.75,
-               "grounding": 0.9, "action_change_rate": 0.1, "best_of_l_curve": [0.5, 0.5],
-               "overhead": {"wm_invocations_per_step": 1.1, "wm_llm_calls_per_step": 1.1,
-                            "agent_llm_calls_per_step": 2.0}}
+    rates = {"n_tasks": 1.0, "success_rate": 0.5, "success_at_1": 0.5, "progress_rate": 0.75}
+    summary = {"type": "plan", "env": "alfworld", "agent": "react", "world_model": "worldevolver", "model": "m",
+               "n_tasks": 2, "n_trials": 4, "n_steps": 20, "success_rate": 0.5, "success_rate_ci95": [0.0, 1.0],
+               "success_at_1": 0.5, "progress_rate": 0.75, "progress_rate_ci95": [0.5, 1.0],
+               "progress_definition": "p", "best_of_l_curve": [0.5, 0.5], "by_task_type": {"pick": rates},
+               "by_difficulty": {"": rates}, "grounding": 0.9, "exposure_rate": 0.2, "action_change_rate": 0.1,
+               "agent_failures": 0, "tau": None, "log_tau": None, "config": {},
+               "overhead": {"agent_steps": 20.0, "wm_invocations_per_step": 1.1, "wm_llm_calls_per_step": 1.1,
+                            "agent_llm_calls_per_step": 2.0, "llm_calls_per_step": 3.1, "retrieval_ms_per_call": 0.0,
+                            "peak_wm_prompt_tokens": 100.0, "latency_s_per_step": 0.5}}
     (run / "summary.json").write_text(json.dumps(summary))
+    from worldevolver.evals.plan_metrics import PlanSummary
+
+    assert PlanSummary.model_validate(summary).model_dump() == summary
     assert main(["report", str(run)]) == 0
     text = capsys.readouterr().out
     assert "| react | worldevolver | alfworld | 2 | 50.00 | [0.00, 100.00] | 50.00 | 75.00 | 90.00 | 10.00 |" in text
     assert (run / "best_of_l.png").stat().st_size > 1000
+
+
+def test_report_rejects_an_invalid_summary_in_one_line(tmp_path, capsys):
+    run = tmp_path / "bad"
+    run.mkdir()
+    (run / "summary.json").write_text(json.dumps({"type": "plan", "env": "alfworld"}))
+    assert main(["report", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {run / 'summary.json'} is not a valid run summary (") and err.count("\n") == 1
+    (run / "summary.json").write_text(json.dumps({"type": "nonsense"}))
+    assert main(["report", str(run)]) == 2
+    assert "is not a valid run summary" in capsys.readouterr().err
+    (run / "summary.json").write_text("{not json")
+    assert main(["report", str(run)]) == 2
+    assert "is not JSON" in capsys.readouterr().err
+
+
+def test_report_renders_a_sweep(tmp_path, capsys):
+    assert main(["sweep", "--methods", "retrieval-copy", "--k-episodic-grid", "1,3", "--out", str(tmp_path),
+                 *COMMON]) == 0
+    capsys.readouterr()
+    assert main(["report", str(tmp_path)]) == 0
+    assert "## Sweep" in capsys.readouterr().out and (tmp_path / "k_sweep.png").stat().st_size > 1000

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
 import socket
 import subprocess
 import sys
@@ -12,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from worldevolver.cli import build_parser, main
+from worldevolver.lm.replay import ReplayStore
 
 FIXTURES = Path(__file__).parent / "fixtures" / "replay"
 
@@ -38,7 +38,9 @@ def test_ask_replays_recorded_fixture_byte_for_byte(tmp_path, capsys, monkeypatc
 
     monkeypatch.setattr(socket.socket, "connect", refuse)
     store = tmp_path / "store"
-    shutil.copytree(FIXTURES / "store", store)
+    recorded = ReplayStore(store, "record")  # rebuilt from the readable fixture (scripts/record_fixtures.py)
+    assert recorded.import_records(json.loads((FIXTURES / "calls.json").read_text())) >= 1
+    recorded.close()
     expected = json.loads((FIXTURES / "expected.json").read_text())["ask"]
     for case in expected:
         assert main([*case["args"], "--cache-mode", "replay", "--cache-dir", str(store)]) == 0
@@ -65,3 +67,49 @@ def test_bad_input_is_a_clear_error_not_a_traceback(tmp_path, capsys):
     assert main(["predict", "--data", "alfworld-small", "--env", "alfworld", "--method", "no-such-method",
                  "--out", str(tmp_path / "run2"), "--embedder", "none", "--no-progress"]) == 2
     assert "unknown world model 'no-such-method'; registered:" in capsys.readouterr().err
+
+
+def test_list_methods_and_agents_need_no_other_option(capsys):
+    from worldevolver.programs.agents import list_agents
+    from worldevolver.programs.methods import list_world_models
+
+    assert main(["predict", "--list-methods"]) == 0
+    assert capsys.readouterr().out.splitlines() == list_world_models()
+    assert "worldevolver" in list_world_models()
+    assert main(["plan", "--list-agents"]) == 0
+    assert capsys.readouterr().out.splitlines() == list_agents()
+
+
+def test_missing_data_or_env_is_a_one_line_error(capsys):
+    assert main(["predict", "--method", "retrieval-copy"]) == 2
+    err = capsys.readouterr().err
+    assert err == "error: missing required options: --data, --env\n"
+    assert main(["plan", "--agent", "expert"]) == 2
+    assert capsys.readouterr().err == "error: missing required option: --env\n"
+
+
+def test_predict_and_plan_options_keep_their_defaults():
+    parser = build_parser()
+    predict = parser.parse_args(["predict", "--data", "d", "--env", "alfworld"])
+    assert (predict.method, predict.preset, predict.layout, predict.k_episodic, predict.k_semantic, predict.tau,
+            predict.history_turns, predict.order_seed, predict.reset, predict.limit, predict.max_tokens,
+            predict.embedder, predict.progress, predict.temperature, predict.top_p, predict.seed,
+            predict.cache_mode) == ("worldevolver", "fast", None, 5, 1, None, 0, None, "none", None, 160, "minilm",
+                                    True, 0.0, 0.5, 42, "live")
+    plan = parser.parse_args(["plan", "--env", "alfworld", "--no-progress"])
+    assert (plan.agent, plan.world_model, plan.trials, plan.max_steps, plan.foresight, plan.agent_max_tokens,
+            plan.retry_temperature, plan.simplifications, plan.progress) == (
+        "react", "none", 5, 30, "gated", 128, 0.7, "agentboard", False)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["predict", "--data", "d", "--env", "alfworld", "--layout", "nope"])
+
+
+def test_subcommand_modules_never_import_the_cli():
+    import ast
+
+    for path in sorted((Path(__file__).parents[1] / "evals").glob("cli_*.py")):
+        tree = ast.parse(path.read_text())
+        names = {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)}
+        names |= {a.name for node in ast.walk(tree) if isinstance(node, ast.Import) for a in node.names}
+        assert "worldevolver.cli" not in names, path
+        assert "__main__" not in path.read_text(), path

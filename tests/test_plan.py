@@ -7,8 +7,8 @@ import json
 import pytest
 from test_planning_loop import FakeEnv, ScriptedWorldModel
 
+from worldevolver.evals.envs.registry import get_spec
 from worldevolver.evals.plan import (
-    PAPER_TAU,
     PlanConfig,
     PlanRun,
     TrialRecord,
@@ -34,11 +34,11 @@ class RecordingExpert(ExpertPolicy):
         self.sampling: list[tuple[float, int]] = []
         self.crash_after = crash_after
 
-    def begin(self, env, start):
+    def begin(self, view):
         self.sampling.append((self.temperature, self.seed))
         if self.crash_after is not None and len(self.sampling) > self.crash_after:
             raise KeyboardInterrupt("simulated crash")
-        super().begin(env, start)
+        super().begin(view)
 
 
 def _config(tmp_path, **kw):
@@ -103,7 +103,7 @@ def test_reset_control(tmp_path, reset, expected):
 
 def test_tau_resolution(tmp_path):
     base = dict(env="alfworld", agent="reflact", world_model="worldevolver", model="local/gemma-3-270m")
-    assert resolve_tau(PlanConfig(**base)) == PAPER_TAU["gemma"][("alfworld", "reflact")] == 1 - 1e-5
+    assert resolve_tau(PlanConfig(**base)) == get_spec("alfworld").paper_tau["gemma"]["reflact"] == 1 - 1e-5
     assert resolve_tau(PlanConfig(**base | {"env": "scienceworld", "agent": "react"})) == 1 - 1e-4
     assert resolve_tau(PlanConfig(**base, foresight="always")) is None
     assert resolve_tau(PlanConfig(**base, tau=0.5)) == 0.5
@@ -118,18 +118,26 @@ def test_tau_resolution(tmp_path):
 def test_cli_builds_the_config():
     import argparse
 
-    from worldevolver.evals.cli_plan import config_from_args, register
+    from worldevolver.evals.cli_plan import register
+    from worldevolver.options import model_from_args
 
     parser = argparse.ArgumentParser()
     register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["plan", "--env", "scienceworld", "--agent", "reflact", "--world-model", "worldevolver",
                               "--tasks", "3", "--trials", "2", "--reset", "task", "--foresight", "always",
                               "--cache-mode", "replay"])
-    config = config_from_args(args)
+    config = model_from_args(PlanConfig, args)
     assert (config.env, config.agent, config.tasks, config.trials, config.reset) == (
         "scienceworld", "reflact", 3, 2, "task")
     assert config.foresight == "always" and config.out.endswith("-noft") and config.cache_mode == "replay"
     assert config.simplifications == "agentboard" and config.max_steps == 30
+    assert config.out == "runs/plan/scienceworld-reflact-worldevolver-noft"
+    args = parser.parse_args(["plan", "--env", "alfworld", "--task-id", "a", "--task-id", "b", "--max-tokens", "64",
+                              "--no-progress", "--tau-file", "t.json", "--out", "o"])
+    config = model_from_args(PlanConfig, args)
+    assert (config.task_ids, config.agent_max_tokens, config.progress, config.tau_file, config.out) == (
+        ["a", "b"], 64, False, "t.json", "o")
+    assert model_from_args(PlanConfig, parser.parse_args(["plan", "--env", "alfworld"])).task_ids is None
     with pytest.raises(SystemExit):
         parser.parse_args(["plan", "--env", "alfworld", "--tau", "0.9", "--tau-file", "x.json"])
 

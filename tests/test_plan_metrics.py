@@ -52,8 +52,9 @@ def test_bootstrap_ci_is_seeded_and_brackets_the_mean():
 
 def _s(**kw):
     base = {"special": False, "failed": False, "final_action": "go to desk 1", "rejected": False, "admissible": True,
-            "exposed": False, "action_changed": False, "wm_invocations": 0, "wm_llm_calls": 0, "agent_llm_calls": 1,
-            "llm_calls": 1, "retrieval_ms": 0.0, "retrieval_calls": 0, "wm_peak_prompt_tokens": 0, "latency_s": 1.0}
+            "exposed": False, "action_changed": False, "wm_invocations": 0, "wm_llm_calls": 0,
+            "agent_usage": {"llm_calls": 1}, "llm_calls": 1, "retrieval_ms": 0.0, "retrieval_calls": 0,
+            "wm_peak_prompt_tokens": 0, "latency_s": 1.0}
     return base | kw
 
 
@@ -73,11 +74,38 @@ def test_action_change_rate_only_over_exposed_steps():
 
 
 def test_overhead_per_agent_step():
-    steps = [_s(wm_invocations=2, wm_llm_calls=2, agent_llm_calls=2, llm_calls=4, retrieval_ms=1.0, retrieval_calls=2,
+    agent = {"llm_calls": 2}
+    steps = [_s(wm_invocations=2, wm_llm_calls=2, agent_usage=agent, llm_calls=4, retrieval_ms=1.0, retrieval_calls=2,
                 wm_peak_prompt_tokens=300),
-             _s(wm_invocations=1, wm_llm_calls=1, agent_llm_calls=2, llm_calls=3, retrieval_ms=0.5, retrieval_calls=1,
+             _s(wm_invocations=1, wm_llm_calls=1, agent_usage=agent, llm_calls=3, retrieval_ms=0.5, retrieval_calls=1,
                 wm_peak_prompt_tokens=200)]
     o = pm.overhead(steps)
     assert o["wm_invocations_per_step"] == 1.5 and o["wm_llm_calls_per_step"] == 1.5
     assert o["llm_calls_per_step"] == 3.5 and o["retrieval_ms_per_call"] == pytest.approx(0.5)
+    assert o["agent_llm_calls_per_step"] == 2.0 and o["latency_s_per_step"] == 1.0
     assert o["peak_wm_prompt_tokens"] == 300.0 and pm.overhead([])["wm_invocations_per_step"] == 0.0
+
+
+def _plain_bootstrap(values, n_resamples, seed, confidence=0.95):
+    """The seeded pure-Python loop the numpy bootstrap must reproduce number for number."""
+    import random
+
+    rng = random.Random(seed)
+    n = len(values)
+    means = sorted(sum(values[rng.randrange(n)] for _ in range(n)) / n for _ in range(n_resamples))
+    lo = int((1.0 - confidence) / 2.0 * n_resamples)
+    hi = min(n_resamples - 1, int((1.0 + confidence) / 2.0 * n_resamples) - 1)
+    return float(means[lo]), float(means[hi])
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 5, 8, 9, 31, 32, 33, 64, 65, 134])
+def test_bootstrap_ci_equals_the_plain_seeded_loop(n):
+    import random
+
+    gen = random.Random(n)
+    binary = [float(gen.random() < 0.4) for _ in range(n)]
+    fractions = [round(gen.random(), gen.randrange(1, 17)) for _ in range(n)]
+    for values in (binary, fractions):
+        for seed, resamples, confidence in ((0, 1000, 0.95), (3, 257, 0.9), (2**40 + 1, 50, 0.5)):
+            assert pm.bootstrap_ci(values, resamples, seed, confidence) == _plain_bootstrap(
+                values, resamples, seed, confidence)

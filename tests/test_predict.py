@@ -11,7 +11,7 @@ from fake_provider import install_fake_provider
 from worldevolver.evals.datasets.word2world import load_word2world
 from worldevolver.evals.predict import PredictConfig, PredictRun
 from worldevolver.evals.records import read_jsonl
-from worldevolver.evals.summary import summarize
+from worldevolver.evals.summary import PredictSummary, summarize
 from worldevolver.memory.episodic import EpisodicMemory
 from worldevolver.programs.base import Foresight, Query, UpdateReport, WorldModelProgram
 from worldevolver.programs.world_models import RetrievalCopy
@@ -26,7 +26,7 @@ class Spy(WorldModelProgram):
     uses_llm = False
 
     def __init__(self, crash_at: int | None = None):
-        super().__init__()
+        super().__init__("spy")
         self.seen: list[tuple[str, int]] = []
         self.memory_at_predict: list[set[tuple[str, int]]] = []
         self.crash_at = crash_at
@@ -85,7 +85,8 @@ def test_resume_after_crash_loses_and_duplicates_nothing(tmp_path):
     full = PredictRun(config(tmp_path / "a", method="retrieval-copy")).run()
     first_traj_len = len(load_word2world(DATA).trajectories[0])
     cfg = config(tmp_path / "b", method="retrieval-copy")
-    crashing = RetrievalCopy(None)
+    crashing = PredictRun(cfg).build_program(load_word2world(DATA).trajectories)
+    assert isinstance(crashing, RetrievalCopy)
     original = crashing._predict
     calls = {"n": 0}
 
@@ -112,7 +113,10 @@ def test_summary_is_recomputable_from_the_jsonl(tmp_path):
     summary = PredictRun(config(tmp_path, method="retrieval-copy")).run()
     records, _ = read_jsonl(Path(tmp_path, "run", "transitions.jsonl"))
     again = summarize(records, run={k: summary[k] for k in ("config", "method", "model", "env", "preset")})
+    again = again.model_dump()
     stored = json.loads(Path(tmp_path, "run", "summary.json").read_text())
+    assert stored == summary and set(again) == set(stored) - {"summary_seconds"}
+    assert PredictSummary.model_validate(stored).model_dump() == stored  # the file is a valid typed summary
     for key in ("n", "exact_match", "token_f1_mean", "token_f1_micro", "per_task_type", "top1_retrieval"):
         assert again[key] == stored[key]
     assert 0.0 <= stored["exact_match"] <= 1.0 and stored["n"] == len(records)
@@ -156,7 +160,7 @@ def test_memo_answers_from_memory_once_memory_is_decisive(tmp_path):
     assert memo["exact_match"] > plain["exact_match"]
     fired = [r for r in read_jsonl(tmp_path / "worldevolver-memo" / "transitions.jsonl")[0]
              if r.extra.get("answered_from_memory")]
-    assert fired and all(r.llm_calls == 0 and r.confidence_source == "agreement" for r in fired)
+    assert fired and all(r.usage.llm_calls == 0 and r.confidence_source == "agreement" for r in fired)
     assert all(r.trajectory_id.endswith(("copy1", "copy2")) for r in fired)  # never before 2 agreeing records
 
 
@@ -226,3 +230,8 @@ def test_rawm_phi_end_to_end_never_retrieves_its_own_future(tmp_path):
         assert len(r.retrieved) == 1  # top-1 from the fixed library (the whole evaluation set)
         trajectory, step = r.retrieved[0].rsplit(":", 1)
         assert trajectory != r.trajectory_id or int(step) < r.step, r.retrieved
+
+
+def test_config_defaults_the_run_folder_from_env_and_method():
+    assert PredictConfig(data="d", env="alfworld", method="episodic").out == "runs/predict/alfworld-episodic"
+    assert PredictConfig(data="d", env="alfworld", out="x").out == "x"
