@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
+pytest_plugins = ["server_fixture"]  # llama_server, llama_embedding_server: a real OpenAI-compatible server
 
 import pytest  # noqa: E402
 
