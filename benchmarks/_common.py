@@ -2,14 +2,25 @@
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
+from worldevolver.evals.envs.registry import list_envs
 from worldevolver.evals.predict import resolve_data
 
 
 def shipped_dataset(env: str) -> Path:
     """Path of the transition set shipped inside the package for ``env``."""
     return Path(resolve_data(f"{env}-small"))
+
+
+def benchmark_parser(doc: str, n: int) -> argparse.ArgumentParser:
+    """The options every benchmark takes: ``--env``, ``--n`` (transitions) and ``--model``."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("--env", default="alfworld", choices=list_envs())
+    parser.add_argument("--n", type=int, default=n)
+    parser.add_argument("--model", default="local/gemma-3-270m")
+    return parser
 
 
 def table(header: list[str], rows: list[list[object]]) -> str:

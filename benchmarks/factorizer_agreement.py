@@ -10,26 +10,22 @@ Usage: python benchmarks/factorizer_agreement.py [--env alfworld] [--n 30] [--mo
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import shipped_dataset, table  # noqa: E402
+from _common import benchmark_parser, shipped_dataset, table  # noqa: E402
 
 from worldevolver.evals.datasets.word2world import load_word2world  # noqa: E402
-from worldevolver.evals.envs.registry import get_spec, list_envs  # noqa: E402
+from worldevolver.evals.envs.registry import get_spec  # noqa: E402
 from worldevolver.lm import configure_cache, make_lm  # noqa: E402
 from worldevolver.memory.factorizers import triple_jaccard  # noqa: E402
 from worldevolver.programs.memory_programs import LLMFactorizer  # noqa: E402
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--env", default="alfworld", choices=list_envs())
-    parser.add_argument("--n", type=int, default=30)
-    parser.add_argument("--model", default="local/gemma-3-270m")
+    parser = benchmark_parser(__doc__, n=30)
     args = parser.parse_args()
     configure_cache("live")
     spec = get_spec(args.env)

@@ -17,18 +17,17 @@ The last line reads ``ratio_worldevolver_vs_zero_shot=<float> ratio_memo_vs_zero
 
 from __future__ import annotations
 
-import argparse
 import logging
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import shipped_dataset, table  # noqa: E402
+from _common import benchmark_parser, shipped_dataset, table  # noqa: E402
 
 from worldevolver.evals.components import build_rawm_library, make_embedder, world_model_for  # noqa: E402
 from worldevolver.evals.datasets.word2world import load_word2world  # noqa: E402
-from worldevolver.evals.envs.registry import get_spec, list_envs  # noqa: E402
+from worldevolver.evals.envs.registry import get_spec  # noqa: E402
 from worldevolver.evals.predict import query_of, record_of  # noqa: E402
 from worldevolver.lm import configure_cache, make_lm  # noqa: E402
 from worldevolver.lm import local as local_lm  # noqa: E402
@@ -36,10 +35,7 @@ from worldevolver.lm.local import LocalEngine  # noqa: E402
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--env", default="alfworld", choices=list_envs())
-    parser.add_argument("--n", type=int, default=40)
-    parser.add_argument("--model", default="local/gemma-3-270m")
+    parser = benchmark_parser(__doc__, n=40)
     parser.add_argument("--preset", default="fast", choices=("fast", "paper"))
     parser.add_argument("--methods", default="zero-shot,worldevolver,worldevolver-memo,retrieval-copy")
     parser.add_argument("--data", default=None)

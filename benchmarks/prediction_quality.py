@@ -9,23 +9,18 @@ Usage: python benchmarks/prediction_quality.py [--env alfworld] [--n 60] [--meth
 
 from __future__ import annotations
 
-import argparse
 import sys
 import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _common import shipped_dataset, table  # noqa: E402
+from _common import benchmark_parser, shipped_dataset, table  # noqa: E402
 
-from worldevolver.evals.envs.registry import list_envs  # noqa: E402
 from worldevolver.evals.predict import PredictConfig, PredictRun  # noqa: E402
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--env", default="alfworld", choices=list_envs())
-    parser.add_argument("--n", type=int, default=40)
-    parser.add_argument("--model", default="local/gemma-3-270m")
+    parser = benchmark_parser(__doc__, n=40)
     parser.add_argument("--preset", default="fast", choices=("fast", "paper"))
     parser.add_argument("--methods", default="zero-shot,rawm-phi,itp-i,episodic,semantic,worldevolver,"
                         "worldevolver-memo,retrieval-copy")

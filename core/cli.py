@@ -38,8 +38,8 @@ def _cmd_ask(args: argparse.Namespace) -> int:
     q = "unavailable" if conf.q is None else f"{conf.q:.6f}"
     print(f"confidence q={q} (source={conf.source}, tokens={conf.n_tokens}, "
           f"mean_logprob={conf.mean_logprob if conf.mean_logprob is None else round(conf.mean_logprob, 6)}) "
-          f"prompt_tokens={result.prompt_tokens} completion_tokens={result.completion_tokens} "
-          f"seconds={result.seconds:.2f}", file=sys.stderr)
+          f"prompt_tokens={result.usage.prompt_tokens} completion_tokens={result.usage.completion_tokens} "
+          f"seconds={result.usage.latency_s:.2f}", file=sys.stderr)
     return 0
 
 

@@ -31,3 +31,15 @@ def packaged_alfworld(tmp_path_factory):
         mp.setenv("WORLDEVOLVER_CACHE", str(root))
         mp.delenv("ALFWORLD_DATA", raising=False)
         yield root
+
+
+@pytest.fixture
+def no_network(monkeypatch):
+    """Any socket connection fails the test: what is checked must happen before network I/O (or without it)."""
+    import socket
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("network disabled in this test: this must be decided before any network I/O")
+
+    monkeypatch.setattr(socket.socket, "connect", refuse)
+    monkeypatch.setattr(socket, "create_connection", refuse)

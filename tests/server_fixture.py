@@ -16,7 +16,7 @@ The server is ``python -m llama_cpp.server`` run through this file (``python ser
 <server options>``), which first
 
 * disables llama.cpp's extra buffer types on CPUs that report AMX, as the in-process engine does
-  (:func:`worldevolver.lm.local.use_extra_buffer_types`); the server has no option for it;
+  (:func:`worldevolver.lm.hardware.use_extra_buffer_types`); the server has no option for it;
 * registers the chat format ``gemma3``: Gemma 3's own chat template (the one vLLM applies to
   ``google/gemma-3-*-it``), which folds a system message into the first user turn. The GGUF carries
   no template, and llama-cpp-python's built-in ``--chat_format gemma`` drops system messages
@@ -346,20 +346,6 @@ def _top_sorted(iterable, /, *, key=None, reverse=False):
     return builtins.sorted(iterable, key=key, reverse=reverse)
 
 
-def _without_extra_bufts() -> None:
-    """``llama_model_default_params`` with ``use_extra_bufts=False`` (as :mod:`worldevolver.lm.local` loads)."""
-    import llama_cpp.llama_cpp as lib
-
-    default_params = lib.llama_model_default_params
-
-    def params_without_extra_bufts():
-        params = default_params()
-        params.use_extra_bufts = False
-        return params
-
-    lib.llama_model_default_params = params_without_extra_bufts
-
-
 def _cap_max_tokens(cap: int) -> None:
     """At most ``cap`` generated tokens per request (chat requests reach ``create_completion`` with keywords)."""
     from llama_cpp import Llama
@@ -380,14 +366,14 @@ def _serve(argv: list[str]) -> None:
     from llama_cpp.llama_chat_format import Jinja2ChatFormatter, LlamaChatCompletionHandlerRegistry
     from llama_cpp.server import types
 
-    from worldevolver.lm.local import use_extra_buffer_types
+    from worldevolver.lm.hardware import model_params_without_extra_bufts, use_extra_buffer_types
 
     for request in (types.CreateCompletionRequest, types.CreateChatCompletionRequest):
         for name, value in SAMPLING_DEFAULTS.items():  # before the app's routes read the models
             request.model_fields[name].default = value
         request.model_rebuild(force=True)
-    if not use_extra_buffer_types():  # same rule as the embedded engine
-        _without_extra_bufts()
+    if not use_extra_buffer_types():  # same rule as the embedded engine, for the server's whole life
+        model_params_without_extra_bufts().__enter__()
     if os.environ.get(FAST_TOP_LOGPROBS_ENV, "1") == "1":
         llama_cpp.llama.sorted = _top_sorted  # a module global shadows the builtin for llama.py only
     cap = int(os.environ.get(MAX_TOKENS_CAP_ENV, "0") or 0)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import socket
 import warnings
 
 import dspy
@@ -24,15 +23,6 @@ def quick_backoff(monkeypatch, tmp_path):
     monkeypatch.setattr(backbone, "BACKOFF_BASE_S", 0.01)
     monkeypatch.setattr(backbone, "_refused", {})
     configure_cache("live", tmp_path)
-
-
-@pytest.fixture
-def no_network(monkeypatch):
-    def refuse(*args, **kwargs):
-        raise AssertionError("this failure must be found before any network I/O")
-
-    monkeypatch.setattr(socket.socket, "connect", refuse)
-    monkeypatch.setattr(socket, "create_connection", refuse)
 
 
 def call(lm, **kwargs):

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import socket
 import sqlite3
 
 import pytest
@@ -20,15 +19,6 @@ def fake():
     return install_fake_provider()
 
 
-@pytest.fixture
-def no_network(monkeypatch):
-    def refuse(*args, **kwargs):
-        raise OSError("network disabled in this test")
-
-    monkeypatch.setattr(socket.socket, "connect", refuse)
-    monkeypatch.setattr(socket, "create_connection", refuse)
-
-
 def test_record_then_replay_is_byte_identical_offline(tmp_path, fake, no_network):
     configure_cache("record", tmp_path)
     lm = make_lm("fake/model")
@@ -40,7 +30,7 @@ def test_record_then_replay_is_byte_identical_offline(tmp_path, fake, no_network
     assert fake.calls == 1, "replay must not call the provider"
     assert replayed.text.encode() == recorded.text.encode()
     assert replayed.confidence == recorded.confidence
-    assert (replayed.prompt_tokens, replayed.completion_tokens) == (recorded.prompt_tokens, recorded.completion_tokens)
+    assert replayed.usage.model_copy(update={"latency_s": 0}) == recorded.usage.model_copy(update={"latency_s": 0})
 
 
 def test_replay_miss_names_the_call(tmp_path, fake):

@@ -206,6 +206,17 @@ class BackboneLM(dspy.LM):
                                 detail=f"{type(cause).__name__}: {cause} (after {attempt + 1} attempts)") from exc
         return None
 
+    def _after_failure(self, exc: Exception, attempt: int, prompt, messages, kwargs: dict[str, Any],
+                       asynchronous: bool) -> tuple[dict[str, Any], float | None]:
+        """(kwargs, seconds to back off or None) for the next try after ``exc``; re-raises when none can succeed."""
+        retry = None if self.is_local else self._retry_kwargs(exc, prompt, messages, kwargs, asynchronous)
+        if retry is not None:  # a refused parameter dropped: try again at once, not counted as an attempt
+            return retry, None
+        wait = self._next_try(exc, attempt)
+        if wait is None:
+            raise exc
+        return kwargs, wait
+
     def __call__(self, prompt=None, *, messages=None, **kwargs):
         kwargs = kwargs if self.is_local else self._adapt(kwargs)
         attempt = 0
@@ -215,15 +226,10 @@ class BackboneLM(dspy.LM):
             except FATAL_ERRORS:
                 raise
             except Exception as exc:
-                retry = None if self.is_local else self._retry_kwargs(exc, prompt, messages, kwargs, False)
-                if retry is not None:
-                    kwargs = retry
-                    continue
-                wait = self._next_try(exc, attempt)
-                if wait is None:
-                    raise
-            attempt += 1
-            time.sleep(wait)
+                kwargs, wait = self._after_failure(exc, attempt, prompt, messages, kwargs, False)
+            if wait is not None:
+                attempt += 1
+                time.sleep(wait)
 
     async def acall(self, prompt=None, *, messages=None, **kwargs):
         kwargs = kwargs if self.is_local else self._adapt(kwargs)
@@ -234,12 +240,7 @@ class BackboneLM(dspy.LM):
             except FATAL_ERRORS:
                 raise
             except Exception as exc:
-                retry = None if self.is_local else self._retry_kwargs(exc, prompt, messages, kwargs, True)
-                if retry is not None:
-                    kwargs = retry
-                    continue
-                wait = self._next_try(exc, attempt)
-                if wait is None:
-                    raise
-            attempt += 1
-            await asyncio.sleep(wait)
+                kwargs, wait = self._after_failure(exc, attempt, prompt, messages, kwargs, True)
+            if wait is not None:
+                attempt += 1
+                await asyncio.sleep(wait)

@@ -32,21 +32,6 @@ class Completion:
     usage: Usage = field(default_factory=Usage)
     raw_logprobs: Any = field(default=None, repr=False)
 
-    @property
-    def prompt_tokens(self) -> int:
-        return self.usage.prompt_tokens
-
-    @property
-    def completion_tokens(self) -> int:
-        return self.usage.completion_tokens
-
-    @property
-    def seconds(self) -> float:
-        return self.usage.latency_s
-
-    @property
-    def calls(self) -> int:
-        return self.usage.llm_calls
 
 
 def warn_no_logprobs(model: str, reason: str | None = None) -> None:
