@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from importlib import resources
 
-from worldevolver.evals.envs import alfworld, scienceworld
+from worldevolver.evals.envs import alfworld, scienceworld, textworld
 from worldevolver.evals.envs.base import TextEnv
 from worldevolver.evals.envs.errors import UnknownEnvError
 from worldevolver.evals.envs.spec import EnvSpec
@@ -15,7 +15,7 @@ from worldevolver.evals.envs.spec import EnvSpec
 ENVIRONMENTS: dict[str, EnvSpec] = {
     "alfworld": alfworld.SPEC,
     "scienceworld": scienceworld.SPEC,
-    # "textworld": textworld.SPEC,  (added with evals/envs/textworld/)
+    "textworld": textworld.SPEC,
 }
 
 
