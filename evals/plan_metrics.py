@@ -15,7 +15,9 @@ and every task-level rate weighs tasks equally.
   environment accepted: executed, not refused (a step's ``rejected``: the observation starts
   with one of the spec's ``rejections``), and — where the admissible list is exhaustive (the
   spec's ``strict_admissible``) — in the admissible list; a failed (unparsable) step counts as not accepted;
-* action-change rate: among steps where foresight was shown, the fraction with a1 ≠ a0.
+* action-change rate: among steps where foresight was shown, the fraction with a1 ≠ a0;
+* cost: USD of every LLM call of the steps (``agent_usage``, ``wm_usage`` and ``update.usage``), from
+  litellm's bundled price table: 0.0 on the embedded model, None when any call's price is unknown.
 
 :func:`summarize_plan` gathers them into a :class:`PlanSummary`, the schema of a planning run's
 ``summary.json``.
@@ -30,7 +32,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from typing import Annotated, Any, Literal, Protocol
 
 import numpy as np
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, model_serializer
 
 
 def _get(row: Any, key: str, default: Any = None) -> Any:
@@ -158,15 +160,42 @@ def exposure_rate(steps: Iterable[Any]) -> float:
     return _mean([1.0 if _get(s, "exposed") else 0.0 for s in rows])
 
 
-def overhead(steps: Iterable[Any]) -> dict[str, float]:
+def _usage_cost(usage: Any) -> float | None:
+    """``cost_usd`` of one nested usage value (a missing one, or one written before cost was kept: 0.0)."""
+    if usage is None:
+        return 0.0
+    value = _get(usage, "cost_usd", 0.0)
+    return None if value is None else float(value)
+
+
+def step_cost_usd(step: Any) -> float | None:
+    """USD of one step's LLM calls: policy, predictions and memory update (None: a price is unknown)."""
+    parts = [_usage_cost(_get(step, "agent_usage")), _usage_cost(_get(step, "wm_usage")),
+             _usage_cost(_get(_get(step, "update"), "usage"))]
+    return None if any(p is None for p in parts) else sum(parts)  # type: ignore[arg-type]
+
+
+def cost_usd(steps: Iterable[Any]) -> float | None:
+    """USD of every LLM call of a step table (None as soon as one call's price is unknown)."""
+    total = 0.0
+    for step in steps:
+        cost = step_cost_usd(step)
+        if cost is None:
+            return None
+        total += cost
+    return total
+
+
+def overhead(steps: Iterable[Any]) -> dict[str, float | None]:
     """Cost per agent step.
 
     WM invocations, WM-side, agent (``agent_usage.llm_calls``) and total LLM calls, retrieval ms per
-    retrieval, peak WM prompt tokens and seconds.
+    retrieval, peak WM prompt tokens, seconds, and USD (the run's total and per step; see :func:`cost_usd`).
     """
     rows = list(steps)
     n = len(rows)
     retrieval_calls = sum(int(_get(s, "retrieval_calls", 0) or 0) for s in rows)
+    usd = cost_usd(rows)
     return {
         "agent_steps": float(n),
         "wm_invocations_per_step": sum(int(_get(s, "wm_invocations", 0) or 0) for s in rows) / n if n else 0.0,
@@ -179,6 +208,8 @@ def overhead(steps: Iterable[Any]) -> dict[str, float]:
         "peak_wm_prompt_tokens": float(max((int(_get(s, "wm_peak_prompt_tokens", 0) or 0) for s in rows),
                                            default=0)),
         "latency_s_per_step": sum(float(_get(s, "latency_s", 0.0) or 0.0) for s in rows) / n if n else 0.0,
+        "cost_usd": usd,
+        "cost_usd_per_step": usd / n if usd is not None and n else None,
     }
 
 
@@ -212,6 +243,16 @@ class PlanOverhead(BaseModel):
     retrieval_ms_per_call: float
     peak_wm_prompt_tokens: float
     latency_s_per_step: float
+    cost_usd: float | None = Field(None, description="USD of the run's LLM calls (None: a price is unknown)")
+    cost_usd_per_step: float | None = None
+
+    @model_serializer(mode="wrap")
+    def _omit_unset_cost(self, handler: Any) -> dict[str, Any]:  # summaries written before cost was kept
+        data = handler(self)
+        for key in ("cost_usd", "cost_usd_per_step"):
+            if key not in self.model_fields_set:
+                data.pop(key, None)
+        return data
 
 
 class PlanSummary(BaseModel):

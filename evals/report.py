@@ -56,6 +56,13 @@ def _num(value: float | None, digits: int = 2) -> str:
     return "–" if value is None else f"{float(value):.{digits}f}"
 
 
+def _usd(value: float | None) -> str:
+    """USD with 3 significant digits; ``0`` for free (local) runs, ``–`` when a price is unknown."""
+    if value is None:
+        return "–"
+    return "0" if value == 0 else f"{float(value):.3g}"
+
+
 def _legend(ax: Any) -> None:
     if ax.get_legend_handles_labels()[0]:  # only runs that drew a line
         ax.legend(fontsize=7)
@@ -68,10 +75,11 @@ def _label(summary: PredictSummary) -> str:
 
 
 def prediction_table(summaries: Sequence[PredictSummary]) -> str:
-    """Table 2 style: EM, token F1 (mean and micro), cosine, and cost per transition, in percent."""
+    """Table 2 style: EM, token F1 (mean and micro), cosine, in percent, and cost per transition (USD: –
+    when a price is unknown)."""
     head = ("| run | env | model | n | EM | F1 mean | F1 micro | cosine | top-1 retr. acc | s/transition "
-            "| LLM calls/tr | prompt tok/tr | retrieval ms |")
-    rows = [head, "|" + "---|" * 13]
+            "| LLM calls/tr | prompt tok/tr | retrieval ms | USD/tr | USD |")
+    rows = [head, "|" + "---|" * 15]
     for s in summaries:
         cost = s.cost
         rows.append(
@@ -79,7 +87,7 @@ def prediction_table(summaries: Sequence[PredictSummary]) -> str:
             f"| {_pct(s.token_f1_mean)} | {_pct(s.token_f1_micro)} | {_pct(s.cosine_similarity)} "
             f"| {_pct(s.top1_retrieval.accuracy)} | {_num(cost.seconds_per_transition)} "
             f"| {_num(cost.llm_calls_per_transition)} | {_num(cost.prompt_tokens_per_transition, 0)} "
-            f"| {_num(cost.retrieval_ms_per_call, 3)} |")
+            f"| {_num(cost.retrieval_ms_per_call, 3)} | {_usd(cost.cost_usd_per_transition)} | {_usd(cost.cost_usd)} |")
     return "\n".join(rows)
 
 
@@ -95,9 +103,11 @@ def calibration_table(summaries: Sequence[PredictSummary]) -> str:
 
 
 def planning_table(summaries: Sequence[PlanSummary]) -> str:
-    """Table 3 style: success best-of-L, Success@1, progress, grounding and overhead."""
+    """Table 3 style: success best-of-L, Success@1, progress, grounding and overhead (USD: – when a price is
+    unknown)."""
     rows = ["| agent | world model | env | tasks | success (best-of-L) | 95% CI | Success@1 | progress | grounding "
-            "| action change | WM invocations/step | WM LLM calls/step | agent LLM calls/step |", "|" + "---|" * 13]
+            "| action change | WM invocations/step | WM LLM calls/step | agent LLM calls/step | USD/step | USD |",
+            "|" + "---|" * 15]
     for s in summaries:
         lo, hi = s.success_rate_ci95
         over = s.overhead
@@ -106,7 +116,7 @@ def planning_table(summaries: Sequence[PlanSummary]) -> str:
             f"| {_pct(s.success_rate)} | [{_pct(lo)}, {_pct(hi)}] | {_pct(s.success_at_1)} "
             f"| {_pct(s.progress_rate)} | {_pct(s.grounding)} | {_pct(s.action_change_rate)} "
             f"| {_num(over.wm_invocations_per_step)} | {_num(over.wm_llm_calls_per_step)} "
-            f"| {_num(over.agent_llm_calls_per_step)} |")
+            f"| {_num(over.agent_llm_calls_per_step)} | {_usd(over.cost_usd_per_step)} | {_usd(over.cost_usd)} |")
     return "\n".join(rows)
 
 

@@ -14,6 +14,7 @@ from pydantic import BaseModel, model_serializer
 
 from worldevolver.evals.metrics import c_index, cosine_similarities, ece_f1, micro_f1, retention_curve, safe_mean
 from worldevolver.evals.records import TransitionRecord
+from worldevolver.lm.usage import Usage
 from worldevolver.text import normalize
 
 
@@ -67,6 +68,13 @@ class RetrievalAccuracy(BaseModel):
 
 
 class PredictCost(BaseModel):
+    """Time, calls, tokens and USD of a run (per transition: prediction plus memory update).
+
+    ``cost_usd`` sums every record's ``usage.cost_usd`` and ``update_usage.cost_usd`` (litellm's bundled
+    price table): 0.0 on the embedded model, None when any call's price is unknown. Summaries written
+    before cost was kept have neither key, and read back and dump without them.
+    """
+
     seconds_per_transition: float | None
     predict_seconds_per_transition: float | None
     total_seconds: float | int
@@ -76,6 +84,20 @@ class PredictCost(BaseModel):
     completion_tokens_per_transition: float | None
     peak_prompt_tokens_per_call: int
     retrieval_ms_per_call: float | None
+    cost_usd: float | None = None
+    cost_usd_per_transition: float | None = None
+
+    @model_serializer(mode="wrap")
+    def _omit_unset_cost(self, handler: Any) -> dict[str, Any]:
+        return omit_unset(self, handler(self), ("cost_usd", "cost_usd_per_transition"))
+
+
+def omit_unset(model: BaseModel, data: dict[str, Any], keys: Sequence[str]) -> dict[str, Any]:
+    """``data`` (a model's dump) without those of ``keys`` the model was built without (an older file's)."""
+    for key in keys:
+        if key not in model.model_fields_set:
+            data.pop(key, None)
+    return data
 
 
 class Failures(BaseModel):
@@ -192,6 +214,7 @@ def summarize(records: Sequence[TransitionRecord], run: dict[str, Any], embedder
     usage = [r.usage for r in records]
     total = [r.usage + r.update_usage for r in records]
     retrieval = [r.retrieval_ms for r in records if r.retrieved_next or r.retrieval_ms > 0]
+    cost_usd = sum(total, Usage()).cost_usd  # an unknown price anywhere makes the total None
     return PredictSummary(
         **run,
         **_block(records).model_dump(),
@@ -218,7 +241,8 @@ def summarize(records: Sequence[TransitionRecord], run: dict[str, Any], embedder
             prompt_tokens_per_transition=safe_mean(u.prompt_tokens for u in total),
             completion_tokens_per_transition=safe_mean(u.completion_tokens for u in total),
             peak_prompt_tokens_per_call=max((u.prompt_tokens for u in usage), default=0),
-            retrieval_ms_per_call=safe_mean(retrieval)),
+            retrieval_ms_per_call=safe_mean(retrieval), cost_usd=cost_usd,
+            cost_usd_per_transition=cost_usd / n if cost_usd is not None and n else None),
         failures=Failures(n=sum(r.failed for r in records),
                           examples=[r.failure for r in records if r.failed][:5],
                           update_failures=sum(bool(r.update_failures) for r in records),

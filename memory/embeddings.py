@@ -193,18 +193,23 @@ class MiniLMEmbedder:
 
 
 class LiteLLMEmbedder:
-    """Provider embeddings through ``litellm.embedding`` (e.g. ``"openai/text-embedding-3-small"``).
+    """Provider embeddings through ``litellm.embedding`` (e.g. ``"openai/text-embedding-3-small"``, or
+    ``"hosted_vllm/Qwen/Qwen3-Embedding-8B"`` with ``api_base``).
 
     Args:
         model: litellm model string.
         batch_size: Texts per request.
-        **kwargs: Passed to ``litellm.embedding`` (``api_base``, ``dimensions``, ...).
+        api_base: the endpoint of a self-hosted server (``http://HOST:PORT/v1``). It is part of
+            :attr:`model_id` (``<model>@<api_base>``), so a disk cache never mixes two servers'
+            vectors under one served name.
+        **kwargs: Passed to ``litellm.embedding`` (``dimensions``, ``timeout``, ``num_retries``, ...).
     """
 
-    def __init__(self, model: str, batch_size: int = 64, **kwargs: Any) -> None:
-        self.model_id = model
+    def __init__(self, model: str, batch_size: int = 64, api_base: str | None = None, **kwargs: Any) -> None:
+        self.model_id = f"{model}@{api_base}" if api_base else model
+        self.model = model
         self.batch_size = batch_size
-        self.kwargs = kwargs
+        self.kwargs = {**kwargs, "api_base": api_base} if api_base else kwargs
 
     def embed(self, texts: Sequence[str]) -> np.ndarray:
         """Embed ``texts`` with the provider; rows are re-normalised locally."""
@@ -213,7 +218,7 @@ class LiteLLMEmbedder:
         rows: list[list[float]] = []
         for s in range(0, len(texts), self.batch_size):
             batch = list(texts[s : s + self.batch_size])
-            resp = litellm.embedding(model=self.model_id, input=batch, **self.kwargs)
+            resp = litellm.embedding(model=self.model, input=batch, **self.kwargs)
             data = sorted(resp.data, key=lambda item: item["index"])
             rows.extend(item["embedding"] for item in data)
         if not rows:
@@ -298,13 +303,22 @@ class CachedEmbedder:
         self._cache.close()
 
 
-def make_embedder(spec: str = "minilm", cache_dir: str | os.PathLike[str] | None = None) -> Embedder:
+def make_embedder(spec: str = "minilm", cache_dir: str | os.PathLike[str] | None = None,
+                  **kwargs: Any) -> Embedder:
     """Build an embedder from a spec: ``"minilm"`` (offline default) or a litellm model string.
 
     Args:
         spec: ``"minilm"`` / ``"local"`` or e.g. ``"openai/text-embedding-3-small"``.
         cache_dir: If given, wrap the embedder in a :class:`CachedEmbedder` there.
+        **kwargs: for a litellm model, :class:`LiteLLMEmbedder`'s (``api_base``, ``timeout``, ...).
+
+    Raises:
+        ValueError: options given for MiniLM, which takes none.
     """
-    inner: Embedder = MiniLMEmbedder() if spec.lower() in ("minilm", "local", MINILM_ID.lower()) else (
-        LiteLLMEmbedder(spec))
+    if spec.lower() in ("minilm", "local", MINILM_ID.lower()):
+        if any(v is not None for v in kwargs.values()):
+            raise ValueError(f"MiniLM takes no options (got {sorted(kwargs)}); an api_base needs a litellm model")
+        inner: Embedder = MiniLMEmbedder()
+    else:
+        inner = LiteLLMEmbedder(spec, **kwargs)
     return CachedEmbedder(inner, cache_dir) if cache_dir is not None else inner

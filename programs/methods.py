@@ -13,6 +13,8 @@ Presets (measured side by side in ``docs/results.md``):
   embedded base model (the paper layout elsewhere), and retrieved cards whose state is cut to
   :data:`FAST_CARD_STATE_WORDS` words (the next observation stays whole). No LLM call besides
   the prediction itself.
+* ``auto`` (the default of ``predict`` and ``plan``): ``fast`` on the embedded base model
+  (``local/…``), ``paper`` on every other backbone (:func:`resolve_preset`, the one place that decides).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from typing import Any, Literal
 
 import dspy
 
+from worldevolver.lm.local import PROVIDER
 from worldevolver.memory.episodic import EpisodicMemory
 from worldevolver.memory.factorizers import Factorizer
 from worldevolver.memory.semantic import SemanticMemory
@@ -34,7 +37,9 @@ from worldevolver.programs.world_models import ItpPlanning, MemoWorldModel, Prom
 from worldevolver.signatures import world_model as sig
 
 Preset = Literal["paper", "fast"]
+PresetChoice = Literal["auto", "paper", "fast"]
 PRESETS: tuple[str, ...] = ("paper", "fast")
+PRESET_CHOICES: tuple[str, ...] = ("auto", *PRESETS)
 FAST_CARD_STATE_WORDS = 12
 
 
@@ -81,10 +86,34 @@ def method_of(name: str) -> Method:
     return METHODS[name]
 
 
+def resolve_preset(preset: str, model: Any) -> Preset:
+    """The preset ``preset`` stands for on backbone ``model`` (a model string or a ``dspy.LM``).
+
+    ``auto`` is ``fast`` on the embedded base model (``local/…``: too small for the LLM factorizer and
+    critic, and a base model, so the completion layout) and ``paper`` on every other backbone;
+    ``fast`` and ``paper`` stand for themselves.
+
+    Raises:
+        ValueError: an unknown preset.
+    """
+    if preset not in PRESET_CHOICES:
+        raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESET_CHOICES)}")
+    if preset != "auto":
+        return preset  # type: ignore[return-value]
+    name = model if isinstance(model, str) else str(getattr(model, "model", "") or "")
+    return "fast" if name.startswith(f"{PROVIDER}/") else "paper"
+
+
+def preset_line(preset: str, model: str) -> str | None:
+    """The one line a runner prints at start when ``preset`` is ``auto`` (None otherwise)."""
+    if preset != "auto":
+        return None
+    return f"preset auto -> {resolve_preset(preset, model)} (backbone {model})"
+
+
 def preset_config(config: WorldModelConfig, preset: str, lm: Any) -> WorldModelConfig:
     """``config`` with the preset's values for the fields the caller did not set explicitly."""
-    if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    preset = resolve_preset(preset, lm)
     fast = preset == "fast"
     defaults = {"layout": "completion" if fast and is_local(lm) else "paper",
                 "card_state_words": FAST_CARD_STATE_WORDS if fast else None}
@@ -132,7 +161,7 @@ def build_grounder(kind: str, parts: Parts) -> Grounder:
     raise KeyError(f"unknown grounder {kind!r}")
 
 
-def build_world_model(method: str, lm: Any, config: WorldModelConfig | None = None, *, preset: Preset = "fast",
+def build_world_model(method: str, lm: Any, config: WorldModelConfig | None = None, *, preset: PresetChoice = "fast",
                       parser: Callable[[], Factorizer] | None = None, episodic: EpisodicMemory | None = None,
                       semantic: SemanticMemory | None = None, library: Any = None,
                       **options: Any) -> WorldModelProgram:
@@ -142,7 +171,7 @@ def build_world_model(method: str, lm: Any, config: WorldModelConfig | None = No
         method: a name of :data:`METHODS`.
         lm: the backbone ``dspy.LM`` (unused by the no-LLM methods).
         config: hyperparameters; ``layout`` and ``card_state_words`` default to the preset's.
-        preset: ``paper`` or ``fast``.
+        preset: ``paper``, ``fast`` or ``auto`` (:func:`resolve_preset` on ``lm``).
         parser: builds the environment's deterministic triple parser (the fast preset's g).
         episodic, semantic: memories to share or resume; fresh ones otherwise.
         library: the RAWM-φ library (``rawm-phi``).
@@ -152,6 +181,7 @@ def build_world_model(method: str, lm: Any, config: WorldModelConfig | None = No
     unknown = set(options) - set(spec.options)
     if unknown:
         raise TypeError(f"{method} takes no option(s) {sorted(unknown)}")
+    preset = resolve_preset(preset, lm)
     config = preset_config(config or WorldModelConfig(), preset, lm)
     parts = Parts(lm, config, preset, parser, episodic, semantic, library)
     grounders = [build_grounder(kind, parts) for kind in spec.grounders]

@@ -372,8 +372,6 @@ def _serve(argv: list[str]) -> None:
         for name, value in SAMPLING_DEFAULTS.items():  # before the app's routes read the models
             request.model_fields[name].default = value
         request.model_rebuild(force=True)
-    if not use_extra_buffer_types():  # same rule as the embedded engine, for the server's whole life
-        model_params_without_extra_bufts().__enter__()
     if os.environ.get(FAST_TOP_LOGPROBS_ENV, "1") == "1":
         llama_cpp.llama.sorted = _top_sorted  # a module global shadows the builtin for llama.py only
     cap = int(os.environ.get(MAX_TOKENS_CAP_ENV, "0") or 0)
@@ -385,7 +383,9 @@ def _serve(argv: list[str]) -> None:
     from llama_cpp.server.__main__ import main
 
     sys.argv = ["llama_cpp.server", *argv]
-    main()
+    # the embedded engine's rule on extra buffer types (AMX), held for the server's whole life
+    with contextlib.nullcontext() if use_extra_buffer_types() else model_params_without_extra_bufts():
+        main()
 
 
 if __name__ == "__main__":

@@ -94,7 +94,7 @@ def test_predict_and_plan_options_keep_their_defaults():
     assert (predict.method, predict.preset, predict.layout, predict.k_episodic, predict.k_semantic, predict.tau,
             predict.history_turns, predict.order_seed, predict.reset, predict.limit, predict.max_tokens,
             predict.embedder, predict.progress, predict.temperature, predict.top_p, predict.seed,
-            predict.cache_mode) == ("worldevolver", "fast", None, 5, 1, None, 0, None, "none", None, 160, "minilm",
+            predict.cache_mode) == ("worldevolver", "auto", None, 5, 1, None, 0, None, "none", None, 160, "minilm",
                                     True, 0.0, 0.5, 42, "live")
     plan = parser.parse_args(["plan", "--env", "alfworld", "--no-progress"])
     assert (plan.agent, plan.world_model, plan.trials, plan.max_steps, plan.foresight, plan.agent_max_tokens,

@@ -69,9 +69,9 @@ def test_complete_reports_usage_identically_under_replay(tmp_path, fake):
     configure_cache("replay", tmp_path)
     replayed = complete(make_lm("fake/model"), "3 words")
     assert recorded.usage.llm_calls == replayed.usage.llm_calls == 1
-    assert (replayed.prompt_tokens, replayed.completion_tokens) == (recorded.prompt_tokens, recorded.completion_tokens)
-    assert (recorded.prompt_tokens, recorded.completion_tokens) == (7, 3)
-    assert replayed.seconds == replayed.usage.latency_s > 0
+    assert (replayed.usage.prompt_tokens, replayed.usage.completion_tokens) == (
+        recorded.usage.prompt_tokens, recorded.usage.completion_tokens) == (7, 3)
+    assert replayed.usage.latency_s > 0
 
 
 def test_threads_measure_only_their_own_calls(tmp_path, fake):

@@ -127,7 +127,7 @@ def test_end_to_end_several_methods_on_scripted_llm(tmp_path):
     results = {}
     for method in ("zero-shot", "episodic", "worldevolver", "worldevolver-memo"):
         cfg = config(tmp_path / method, method=method, model="fake/model", cache_mode="live",
-                     cache_dir=str(tmp_path / "cache"), layout="completion")
+                     cache_dir=str(tmp_path / "cache"), layout="completion", preset="fast")
         if method.startswith("worldevolver"):
             provider.reply = " You see nothing."  # mismatches on "Nothing happens." steps teach no_effect rules
         results[method] = PredictRun(cfg).run()

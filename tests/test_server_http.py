@@ -205,6 +205,9 @@ def test_predict_zero_shot_over_http(llama_server, no_key, tmp_path, provider, l
     assert requests == sum(llm_calls(r) for r in records), "llm_calls must count the requests the server saw"
     assert_logprob_confidence(records)
     assert requests == 3
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["preset"] == summary["config"]["preset"] == "paper", "preset auto is paper over HTTP"
+    assert summary["cost"]["cost_usd"] is None, "a self-hosted model has no price: the cost is unknown, not 0"
 
 
 # ------------------------------------------------------------------ the paper preset, recorded and replayed
@@ -285,3 +288,56 @@ def test_embeddings_over_http(llama_embedding_server, no_key, provider):
     assert norms.tolist() == pytest.approx([1.0, 1.0, 1.0], abs=1e-5)
     assert float(vectors[0] @ vectors[2]) == pytest.approx(1.0, abs=1e-5)
     assert float(vectors[0] @ vectors[1]) < 0.999
+
+
+@pytest.fixture
+def private_embedding_cache(monkeypatch, tmp_path):
+    """Embedding vectors cached under this test's folder, not in the user's cache."""
+    from worldevolver.lm import factory
+
+    monkeypatch.setattr(factory, "DEFAULT_CACHE_DIR", tmp_path / "cache" / "llm")
+    return tmp_path / "cache" / "embeddings"
+
+
+def test_predict_rawm_phi_with_the_http_embedder(llama_embedding_server, no_key, private_embedding_cache, tmp_path):
+    """``predict --method rawm-phi --embedder openai/<served> --embedder-api-base URL``: RAWM-φ's library and
+    the cosine metric are embedded by the server (the backbone is the embedded model)."""
+    from worldevolver.memory.embeddings import LiteLLMEmbedder
+
+    server = llama_embedding_server
+    data = Path(__file__).parent / "fixtures" / "alfworld_small.json"  # 23 transitions: the library, one request
+    out = tmp_path / "run"
+    before = server.n_requests("/v1/embeddings")
+    argv = ["predict", "--data", data, "--env", "alfworld", "--limit", 3, "--method", "rawm-phi",
+            "--max-tokens", MAX_TOKENS, "--embedder", server.openai_model, "--embedder-api-base", server.base_url,
+            "--out", out, "--cache-dir", tmp_path / "llm", "--no-progress"]
+    assert cli(argv) == 0
+    records = transitions(out)
+    assert len(records) == 3 and [r["failed"] for r in records] == [False] * 3
+    assert all(len(r["retrieved"]) == 1 for r in records), "top-1 from the server-embedded library"
+    # the library (23 keys, one batch; the queries are keys of it, served from the cache), then the cosine's
+    assert server.n_requests("/v1/embeddings") - before >= 2
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["config"]["embedder"] == server.openai_model
+    assert summary["config"]["embedder_api_base"] == server.base_url
+    direct = LiteLLMEmbedder(server.openai_model, api_base=server.base_url)
+    predictions = direct.embed([r["prediction"] for r in records])
+    golds = direct.embed([r["gold"] for r in records])
+    expected = sum(float(p @ g) for p, g in zip(predictions, golds, strict=True)) / 3
+    assert -1.0 <= summary["cosine_similarity"] <= 1.0
+    assert summary["cosine_similarity"] == pytest.approx(expected, abs=1e-5)
+    assert (private_embedding_cache / "embeddings.sqlite").exists()
+
+
+def test_plan_rawm_phi_library_with_the_http_embedder(llama_embedding_server, no_key, private_embedding_cache):
+    """``plan --world-model rawm-phi --embedder ... --embedder-api-base ...`` embeds its library on the server."""
+    from worldevolver.evals.plan import PlanConfig, PlanRun
+
+    server = llama_embedding_server
+    before = server.n_requests("/v1/embeddings")
+    config = PlanConfig(env="alfworld", agent="react", world_model="rawm-phi", out=str(private_embedding_cache.parent),
+                        rawm_data=str(Path(__file__).parent / "fixtures" / "alfworld_small.json"),
+                        embedder=server.hosted_vllm_model, embedder_api_base=server.base_url, progress=False)
+    world_model = PlanRun(config).build_world_model()
+    assert world_model is not None and server.n_requests("/v1/embeddings") - before == 1
+    assert config.preset == "fast"  # auto on the embedded backbone
