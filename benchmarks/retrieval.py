@@ -37,18 +37,14 @@ def make_action(rng: random.Random) -> str:
     o, r = rng.choice(OBJECTS), rng.choice(RECEPS)
     on, rn = rng.randint(1, 6), rng.randint(1, 6)
     kind = rng.random()
-    if kind < 0.35:
-        return f"go to {r} {rn}"
-    if kind < 0.55:
-        return f"take {o} {on} from {r} {rn}"
-    if kind < 0.70:
-        return f"move {o} {on} to {r} {rn}"
-    if kind < 0.80:
-        return f"{rng.choice(['open', 'close'])} {r} {rn}"
-    if kind < 0.90:
-        return f"{rng.choice(['heat', 'cool', 'clean'])} {o} {on} with {r} {rn}"
-    if kind < 0.95:
-        return f"examine {r} {rn}"
+    # (upper bound of the draw, action), in the order the draws are tested
+    forms = [(0.35, lambda: f"go to {r} {rn}"), (0.55, lambda: f"take {o} {on} from {r} {rn}"),
+             (0.70, lambda: f"move {o} {on} to {r} {rn}"), (0.80, lambda: f"{rng.choice(['open', 'close'])} {r} {rn}"),
+             (0.90, lambda: f"{rng.choice(['heat', 'cool', 'clean'])} {o} {on} with {r} {rn}"),
+             (0.95, lambda: f"examine {r} {rn}")]
+    for bound, form in forms:
+        if kind < bound:
+            return form()
     return rng.choice(["look", "inventory", f"use desklamp {rn}"])
 
 

@@ -7,12 +7,16 @@ and is listed in :data:`SUBCOMMAND_MODULES`.
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import sys
 from collections.abc import Sequence
 
+from pydantic import ValidationError
+
 from worldevolver import __version__
 from worldevolver.evals import cli_analysis, cli_build, cli_plan, cli_predict
+from worldevolver.evals.runs import RunStopped
 from worldevolver.lm.errors import CorruptCacheError, ProviderError
 from worldevolver.options import add_lm_options, lm_from_args
 
@@ -69,7 +73,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``worldevolver`` console script."""
+    """Entry point of the ``worldevolver`` console script.
+
+    Exit codes: 0 done; 1 predictions or agent steps failed (without ``--allow-failures``), or a run
+    stopped after too many failures in a row; 2 an error, in one line on stderr (bad input, a
+    damaged run folder or store, a provider that cannot answer, a full disk); 130 Ctrl-C. A closed
+    stdout (``| head``) ends the command quietly with 0.
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
@@ -77,13 +87,47 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except (FileNotFoundError, KeyError, ValueError, CorruptCacheError, ProviderError) as exc:
+    except BrokenPipeError:
+        _silence_stdout()
+        return 0
+    except RunStopped as exc:
+        if os.environ.get("WORLDEVOLVER_DEBUG") == "1":
+            raise
+        print(str(exc), file=sys.stderr)
+        return exc.exit_code
+    except (OSError, KeyError, ValueError, CorruptCacheError, ProviderError) as exc:
         # bad input, a damaged store or a provider that cannot answer: a clear message, not a traceback
         if os.environ.get("WORLDEVOLVER_DEBUG") == "1":
             raise
-        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"error: {message}", file=sys.stderr)
+        print(f"error: {one_line_error(exc)}", file=sys.stderr)
         return 2
+
+
+def one_line_error(exc: BaseException) -> str:
+    """An error's message on one line: a KeyError's text, pydantic's first error, an OSError with its file."""
+    if isinstance(exc, KeyError) and exc.args:
+        text = str(exc.args[0])
+    elif isinstance(exc, ValidationError):
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"]) or "options"
+        more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+        text = f"invalid {where}: {first['msg']}{more}"
+    elif isinstance(exc, OSError) and exc.strerror:
+        text = f"{exc.strerror}: {exc.filename}" if exc.filename else exc.strerror
+        if exc.errno == errno.ENOSPC:
+            text += " (the disk is full: free space, then re-run the same command to resume)"
+    else:
+        text = str(exc) or type(exc).__name__
+    return " ".join(text.split())
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null, so the interpreter's final flush into a closed pipe says nothing."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):  # stdout without a descriptor (captured in tests)
+        pass
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ import statistics
 import sys
 from pathlib import Path
 
-from worldevolver.evals.cli_predict import add_predict_options
+from worldevolver.evals.cli_predict import add_predict_options, failure_exit
 from worldevolver.evals.envs.registry import list_envs
 from worldevolver.evals.predict import PredictConfig, PredictRun
 from worldevolver.evals.runs import RunDir
@@ -25,6 +25,13 @@ def _ints(text: str) -> list[int]:
 def _cmd_report(args: argparse.Namespace) -> int:
     from worldevolver.evals.report import render_report
 
+    for run in args.runs:  # a summary that is not UTF-8 text: one line naming it
+        summary = Path(run) / "summary.json"
+        if summary.is_file():
+            try:
+                summary.read_bytes().decode("utf-8")
+            except UnicodeDecodeError as exc:
+                raise ValueError(f"{summary} is not UTF-8 text (byte {exc.start}): not a run summary") from exc
     text, paths = render_report(args.runs, args.plots)
     print(text)
     for path in paths:
@@ -66,20 +73,24 @@ def sweep_table(rows: list[SweepRow]) -> str:
 def _cmd_sweep(args: argparse.Namespace) -> int:
     out = RunDir(args.out)
     rows = []
+    failed = 0
     cells = sweep_cells(args.methods.split(","), _ints(args.k_episodic_grid), _ints(args.k_semantic_grid),
                         _ints(args.order_seeds))
     for i, (method, kme, kms, seed) in enumerate(cells, start=1):
         print(f"[{i}/{len(cells)}] {method} k_ME={kme} k_MS={kms} order_seed={seed}", file=sys.stderr)
         cfg = model_from_args(PredictConfig, args, method=method, k_episodic=kme, k_semantic=kms, order_seed=seed,
                               out=str(out / f"{method}-kme{kme}-kms{kms}-seed{seed}"))
-        summary = PredictRun(cfg).run()
+        run = PredictRun(cfg)
+        summary = run.run()
+        failed += run.failed_predictions
         rows.append(SweepRow(method=method, k_episodic=kme, k_semantic=kms, order_seed=seed, n=summary["n"],
                              exact_match=summary["exact_match"], token_f1_mean=summary["token_f1_mean"],
                              seconds_per_transition=summary["cost"]["seconds_per_transition"]))
     text = sweep_table(rows)
     out.write_summary(SweepSummary(rows=rows, table=text))
     print(text)
-    return 0
+    print(f"failures: {failed} failed prediction(s) over {len(cells)} run(s)")
+    return failure_exit(failed, "prediction(s)", args.allow_failures, None)
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
@@ -103,36 +114,45 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     return 0 if tau is not None else 1
 
 
+def printable(text: object, limit: int | None = None) -> str:
+    """``text`` safe for a terminal: control and other non-printable characters (escape sequences, bidi
+    overrides) shown as escapes, never sent raw; cut to ``limit`` characters first."""
+    raw = str(text) if limit is None else str(text)[:limit]
+    return "".join(ch if ch.isprintable() else ch.encode("unicode_escape").decode("ascii") for ch in raw)
+
+
 def _cmd_memory(args: argparse.Namespace) -> int:
-    from worldevolver.memory.store import load_json
+    from worldevolver.memory.episodic import EPISODIC_FORMAT, EpisodicMemory
+    from worldevolver.memory.semantic import SEMANTIC_FORMAT, SemanticMemory
+    from worldevolver.memory.store import MemoryFileError, read_envelope
 
     path = Path(args.file)
-    kind = "semantic" if "semantic" in json.loads(path.read_text()).get("format", "") else "episodic"
-    payload = load_json(path, f"worldevolver.{kind}")
+    envelope = read_envelope(path)  # missing, not UTF-8, not JSON, not a memory file: one line naming it
+    if envelope.format not in (EPISODIC_FORMAT, SEMANTIC_FORMAT):
+        raise MemoryFileError(f"{path} holds format {envelope.format!r}, not an episodic or semantic memory")
+    kind = "semantic" if envelope.format == SEMANTIC_FORMAT else "episodic"
+    memory = SemanticMemory.load(path) if kind == "semantic" else EpisodicMemory.load(path)  # validated
     if args.action == "inspect":
-        if kind == "semantic":
-            rules = payload.get("rules", [])
-            print(f"{path}: semantic memory, {len(rules)} rule(s), {len(payload.get('pending', []))} pending")
-            for r in sorted(rules, key=lambda r: -r["evidence"]):
-                state = "shown" if r["evidence"] > 0 else "hidden"
-                print(f"  [{r['evidence']:+.3f} {state}] {r['key']}: {r['text']} "
-                      f"(+{r['n_support']} / -{r['n_contradict']}, emitted {r['n_emitted']}x)")
+        if isinstance(memory, SemanticMemory):
+            print(f"{printable(path)}: semantic memory, {len(memory)} rule(s), {len(memory.pending)} pending")
+            for r in sorted(memory.rules, key=lambda r: -r.evidence):
+                state = "shown" if r.evidence > 0 else "hidden"
+                print(f"  [{r.evidence:+.3f} {state}] {printable(r.key)}: {printable(r.text)} "
+                      f"(+{r.n_support} / -{r.n_contradict}, emitted {r.n_emitted}x)")
         else:
-            items = payload.get("transitions", [])
-            print(f"{path}: episodic memory, {len(items)} transition(s)")
-            for t in items[-args.last:]:
-                print(f"  {t['action']!r} -> {t['next_observation'][:100]!r}")
+            print(f"{printable(path)}: episodic memory, {len(memory)} transition(s)")
+            for t in memory.records[-args.last:] if args.last > 0 else ():
+                print(f"  {printable(repr(t.action))} -> {printable(repr(t.next_observation[:100]))}")
     elif args.action == "export":
-        print(json.dumps(payload, indent=2, ensure_ascii=False))
+        payload = envelope.payload if kind == "semantic" else {
+            "transitions": [t.model_dump(mode="json") for t in memory.records]}
+        print(json.dumps(payload, indent=2, ensure_ascii=True))
     elif args.action == "reset":
-        from worldevolver.memory.episodic import EpisodicMemory
-        from worldevolver.memory.semantic import SemanticMemory
-
-        if kind == "semantic":
-            SemanticMemory(env=payload.get("env", ""), k_ms=payload.get("k_ms", 1)).save(path)
+        if isinstance(memory, SemanticMemory):
+            SemanticMemory(env=memory.env, k_ms=memory.k_ms).save(path)
         else:
             EpisodicMemory().save(path)
-        print(f"reset {path}")
+        print(f"reset {printable(path)}")
     return 0
 
 

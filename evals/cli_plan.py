@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from worldevolver.evals.cli_predict import failure_exit
 from worldevolver.evals.plan import PlanConfig, PlanRun
 from worldevolver.options import add_lm_options, add_model_options, model_from_args
 from worldevolver.programs.agents import list_agents
@@ -28,11 +29,12 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         print("\n".join(list_agents()))
         return 0
     config = model_from_args(PlanConfig, args)
-    summary = PlanRun(config).run()
+    run = PlanRun(config)
+    summary = run.run()
     keys = ("n_tasks", "n_trials", "success_rate", "success_rate_ci95", "success_at_1", "progress_rate",
             "best_of_l_curve", "grounding", "action_change_rate", "overhead", "tau")
-    print(json.dumps({k: summary.get(k) for k in keys} | {"out": config.out}, indent=2))
-    return 0
+    print(json.dumps({k: summary.get(k) for k in keys} | {"failures": run.failed_steps, "out": config.out}, indent=2))
+    return failure_exit(run.failed_steps, "agent step(s)", config.allow_failures, config.out)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from collections.abc import Collection
 
 from worldevolver.evals.predict import PredictConfig, PredictRun
@@ -27,10 +28,22 @@ def _cmd_predict(args: argparse.Namespace) -> int:
         print("\n".join(list_world_models()))
         return 0
     config = model_from_args(PredictConfig, args)
-    summary = PredictRun(config).run()
+    run = PredictRun(config)
+    summary = run.run()
     keys = ("n", "exact_match", "token_f1_mean", "token_f1_micro", "cosine_similarity")
-    print(json.dumps({k: summary.get(k) for k in keys} | {"cost": summary["cost"], "out": config.out}, indent=2))
-    return 0
+    abstained = summary["failures"]["n"] - run.failed_predictions
+    print(json.dumps({k: summary.get(k) for k in keys} | {"failures": run.failed_predictions, "abstained": abstained,
+                                                          "cost": summary["cost"], "out": config.out}, indent=2))
+    return failure_exit(run.failed_predictions, "prediction(s)", config.allow_failures, config.out)
+
+
+def failure_exit(failed: int, what: str, allowed: bool, out: str | None) -> int:
+    """Exit code of a finished run: 1 when something failed (unless ``allowed``), with a line on stderr."""
+    if not failed:
+        return 0
+    examples = f"; see failures in {out}/summary.json" if out else ""
+    print(f"{failed} {what} failed{examples}" + ("" if allowed else "; --allow-failures to exit 0"), file=sys.stderr)
+    return 0 if allowed else 1
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -6,24 +6,78 @@ prompts, demonstrations, shadow simulators) meets the programs, which never name
 
 from __future__ import annotations
 
+import sys
 from typing import Any
+
+from pydantic import BaseModel, Field, PrivateAttr, model_validator
 
 from worldevolver.evals.datasets.word2world import Trajectory
 from worldevolver.evals.envs.spec import EnvOptions, EnvSpec
+from worldevolver.lm.factory import DEFAULT_TIMEOUT_S
 from worldevolver.memory.episodic import Provenance, Transition
 from worldevolver.programs.agents import Agent, ExpertPolicy, agent_class
 from worldevolver.programs.base import WorldModelConfig, WorldModelProgram
-from worldevolver.programs.methods import build_world_model, method_of
+from worldevolver.programs.methods import build_world_model, method_of, preset_line, resolve_preset
+
+OFFLINE_EMBEDDERS = ("none", "minilm", "local")
 
 
-def make_embedder(name: str | None) -> Any:
-    """The embedder for the cosine metric and RAWM-φ (None or ``none`` disables cosine)."""
-    if not name or name == "none":
+class RunConfigBase(BaseModel):
+    """What the run configs (``PredictConfig``, ``PlanConfig``) share: how failures end a run, and
+    ``preset`` resolved at validation.
+
+    ``auto`` becomes the preset it stands for on the config's ``model``
+    (:func:`~worldevolver.programs.methods.resolve_preset`), so the run config, the checkpoint and
+    the summary hold ``fast`` or ``paper``; :meth:`announce_preset` prints the resolution once,
+    when the runner builds its components. ``--embedder-api-base`` is refused without a litellm
+    ``--embedder``.
+    """
+
+    force_new: bool = Field(False, description="delete this run folder's records, checkpoint and summary, start over")
+    allow_failures: bool = Field(False, description="exit 0 even when predictions or agent steps failed (the count "
+                                                    "is printed)")
+    max_consecutive_failures: int = Field(
+        5, ge=0, description="stop after N failed predictions or agent steps in a row (0: never)")
+    timeout: float = Field(DEFAULT_TIMEOUT_S, gt=0, description="seconds before one HTTP call to the model is "
+                                                                 "abandoned (transient: retried, then a failure)")
+
+    _requested_preset: str = PrivateAttr("")
+
+    @model_validator(mode="after")
+    def _resolve_preset(self) -> Any:
+        self._requested_preset = self.preset
+        self.preset = resolve_preset(self.preset, self.model)
+        if self.embedder_api_base and (self.embedder or "none").lower() in OFFLINE_EMBEDDERS:
+            raise ValueError(f"--embedder-api-base needs a litellm embedding model (--embedder {self.embedder!r})")
+        return self
+
+    def announce_preset(self) -> None:
+        """Print ``preset auto -> <preset> (backbone <model>)`` to stderr when the preset asked was ``auto``."""
+        line = preset_line(self._requested_preset, self.model)
+        if line:
+            print(line, file=sys.stderr)
+
+
+def make_embedder(name: str | None, api_base: str | None = None) -> Any:
+    """The embedder for the cosine metric and RAWM-φ (None or ``none`` disables cosine).
+
+    Args:
+        name: ``minilm`` (offline, numpy), ``none``, or a litellm embedding model string
+            (``openai/<served>``, ``hosted_vllm/Qwen/Qwen3-Embedding-8B``, ``openai/text-embedding-3-small``).
+        api_base: the endpoint of a self-hosted embedding server (litellm models only). HTTP calls get
+            the LM layer's timeout and retries; vectors are cached on disk per (model, endpoint, text).
+    """
+    if not name or name.lower() == "none":
         return None
-    from worldevolver.lm.factory import DEFAULT_CACHE_DIR
+    from worldevolver.lm.factory import DEFAULT_CACHE_DIR, DEFAULT_TIMEOUT_S
     from worldevolver.memory.embeddings import make_embedder as build
 
-    return build(name, cache_dir=DEFAULT_CACHE_DIR.parent / "embeddings")
+    options: dict[str, Any] = {}
+    if name.lower() not in OFFLINE_EMBEDDERS:
+        options = {"api_base": api_base, "timeout": DEFAULT_TIMEOUT_S, "num_retries": 2}
+    elif api_base:
+        raise ValueError(f"an embedding endpoint ({api_base}) needs a litellm embedding model, not {name!r}")
+    return build(name, cache_dir=DEFAULT_CACHE_DIR.parent / "embeddings", **options)
 
 
 def build_rawm_library(trajectories: list[Trajectory], embedder: Any) -> Any:

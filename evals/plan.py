@@ -16,10 +16,11 @@ unless ``foresight="always"`` (the "w/o F_t" variant: τ None). Baselines are al
 unless ``tau`` is given.
 
 Files in ``out``: ``steps.jsonl`` (one :class:`~worldevolver.programs.planning.StepRecord`
-per agent step), ``trials.jsonl`` (one :class:`TrialRecord` per trial), ``state.json``
-(checkpoint after every finished trial: record counts and byte offsets; memories in
-``episodic.json`` / ``semantic.json``), ``summary.json``. Re-running the same command truncates
-both files to the last checkpoint, reloads the memories and continues with the next trial.
+per agent step), ``trials.jsonl`` (one :class:`TrialRecord` per trial), ``state.json`` (the checkpoint after every
+finished trial: record counts, bytes and hashes, and the generation under ``checkpoint/`` holding
+the memories of that moment), ``summary.json`` and the final ``episodic.json`` / ``semantic.json``.
+Re-running the same command (same options) verifies both files and the memories against the last
+checkpoint, cuts what came after it and continues with the next trial (:mod:`worldevolver.evals.runs`).
 """
 
 from __future__ import annotations
@@ -33,16 +34,16 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from tqdm import tqdm
 
 from worldevolver.evals import plan_metrics as pm
-from worldevolver.evals.components import agent_for, build_rawm_library, make_embedder, world_model_for
+from worldevolver.evals.components import RunConfigBase, agent_for, build_rawm_library, make_embedder, world_model_for
 from worldevolver.evals.envs.registry import get_spec, list_envs
 from worldevolver.evals.envs.spec import EnvOptions
 from worldevolver.evals.records import JsonlWriter
-from worldevolver.evals.runs import RunDir
+from worldevolver.evals.runs import FailureStreak, RunDir, RunStopped
 from worldevolver.lm.replay import CacheMode, CorruptCacheError, ProviderError, ReplayMissError
 from worldevolver.options import Cli, lm_option
 from worldevolver.programs.agents import ExpertPolicy, agent_class, list_agents
 from worldevolver.programs.base import WorldModelConfig
-from worldevolver.programs.methods import preset_config
+from worldevolver.programs.methods import PresetChoice, preset_config
 from worldevolver.programs.planning import StepRecord, run_episode
 
 BASE_SEED = 42
@@ -50,7 +51,7 @@ STEPS, TRIALS = "steps.jsonl", "trials.jsonl"
 GATED_METHODS = ("worldevolver", "worldevolver-memo")
 
 
-class PlanConfig(BaseModel):
+class PlanConfig(RunConfigBase):
     """Settings of one planning run (also written into its summary); ``worldevolver plan``'s options."""
 
     model_config = ConfigDict(extra="forbid")
@@ -63,7 +64,8 @@ class PlanConfig(BaseModel):
                                                  "oracle, ...; see predict --list-methods)")
     model: str = lm_option("model")
     api_base: str | None = lm_option("api_base")
-    preset: Literal["fast", "paper"] = Field("fast", description="fast or paper, as for predict")
+    preset: PresetChoice = Field(
+        "auto", description="auto (fast on the embedded local/ model, paper elsewhere), fast or paper, as for predict")
     layout: Literal["paper", "completion"] | None = Field(
         None, description="override the preset's prompt layout (agent and world model)")
     tasks: int | None = Field(None, ge=1, description="first N tasks of the planning set")
@@ -89,6 +91,11 @@ class PlanConfig(BaseModel):
         "agentboard", description="ScienceWorld simplifications (agentboard: the AgentBoard set; '' for none)")
     rawm_data: str | None = Field(
         None, description="rawm-phi: Word2World file whose transitions form its fixed retrieval library")
+    embedder: str = Field(
+        "minilm", description="rawm-phi's library embeddings: minilm (offline) or a litellm embedding model "
+                              "(openai/..., hosted_vllm/...)")
+    embedder_api_base: str | None = Field(
+        None, description="endpoint of a self-hosted embedding server (with a litellm --embedder)")
     alfworld_expert: Literal["walkthrough", "planner"] | None = Field(
         None, description="ALFWorld expert: the stored walkthrough, or the planner re-planning every step "
                           "(default: planner for --agent expert, else walkthrough)")
@@ -203,6 +210,7 @@ class PlanRun:
         self.out = self.run_dir.path
         self._env, self._agent, self._world_model, self._tasks = env, agent, world_model, tasks
         self._lm: Any = None
+        self.failed_steps = 0
 
     # -- components ----------------------------------------------------------------------------------------------
     def lm(self) -> Any:
@@ -211,7 +219,7 @@ class PlanRun:
 
             cfg = self.config
             configure_cache(cfg.cache_mode, cfg.cache_dir) if cfg.cache_dir else configure_cache(cfg.cache_mode)
-            self._lm = make_lm(cfg.model, api_base=cfg.api_base, top_p=cfg.top_p)
+            self._lm = make_lm(cfg.model, api_base=cfg.api_base, top_p=cfg.top_p, timeout=cfg.timeout)
         return self._lm
 
     def layout(self) -> str:
@@ -226,6 +234,7 @@ class PlanRun:
 
     def build_world_model(self) -> Any:
         cfg = self.config
+        cfg.announce_preset()  # the runner builds the world model once, at start (also for "none")
         if cfg.world_model == "none":
             return None
         method = "itp-i-plan" if cfg.world_model == "itp-i" else cfg.world_model
@@ -234,8 +243,11 @@ class PlanRun:
             if not cfg.rawm_data:
                 raise ValueError("rawm-phi in planning needs --rawm-data (a Word2World file: its fixed library)")
             from worldevolver.evals.datasets.word2world import load_word2world
+            from worldevolver.evals.envs.registry import resolve_shipped_set
 
-            library = build_rawm_library(load_word2world(cfg.rawm_data).trajectories, make_embedder("minilm"))
+            embedder = make_embedder(cfg.embedder, api_base=cfg.embedder_api_base) or make_embedder("minilm")
+            data = resolve_shipped_set(cfg.rawm_data) or cfg.rawm_data  # a path, or a shipped set (alfworld-small)
+            library = build_rawm_library(load_word2world(data).trajectories, embedder)
         settings: dict[str, Any] = {"tau": resolve_tau(cfg), "max_tokens": cfg.wm_max_tokens}
         if cfg.layout:
             settings["layout"] = cfg.layout
@@ -245,21 +257,26 @@ class PlanRun:
 
     # -- run -----------------------------------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
-        """Run (or resume) every task × trial and write ``summary.json``; returns the summary."""
+        """Run (or resume) every task × trial and write ``summary.json``; returns the summary (the folder locked)."""
+        with self.run_dir.lock():
+            return self._run()
+
+    def _run(self) -> dict[str, Any]:
         cfg = self.config
+        self.run_dir.start(cfg, rawm_data=cfg.rawm_data, tau_file=cfg.tau_file)  # stored, or compared on resume
         tasks = self._tasks if self._tasks is not None else select_tasks(cfg)
         env = self._env if self._env is not None else build_env(cfg)
         agent = self._agent if self._agent is not None else self.build_agent()
         world_model = None if self._world_model is False else (
             self._world_model if self._world_model is not None else self.build_world_model())
 
-        state = self.run_dir.read_state()
-        done = int(state.get("trials_done", 0))
-        trials = self.run_dir.read_records(TRIALS, TrialRecord, keep=done)
-        if state:
-            self.run_dir.load_memories(world_model)
-        steps_writer = self.run_dir.writer(STEPS, truncate_to=int(state.get("steps_bytes", 0)))
-        trials_writer = self.run_dir.writer(TRIALS, truncate_to=int(state.get("trials_bytes", 0)))
+        # Resume from the last checkpoint (records and memories verified against it).
+        done = int(self.run_dir.progress.get("trials_done", 0))
+        trials, trials_writer = self.run_dir.resume_records(TRIALS, TrialRecord)
+        _, steps_file = self.run_dir.resume_records(STEPS, StepRecord)
+        self.run_dir.load_memories(world_model)
+        steps_writer = FailureStreak(cfg.max_consecutive_failures, "agent steps", f"the trials done are kept in "
+                                     f"{self.out}; the next run resumes after the last one").watch(steps_file)
         total = len(tasks) * cfg.trials
         bar = tqdm(total=total, initial=done, desc=f"plan {cfg.env}/{cfg.agent}/{cfg.world_model}", unit="trial",
                    disable=not cfg.progress, dynamic_ncols=True)
@@ -279,17 +296,13 @@ class PlanRun:
                     trials_writer.write(record)
                     trials.append(record)
                     index += 1
-                    self.run_dir.checkpoint(world_model, {"trials_done": index, "steps_bytes": steps_writer.tell(),
-                                                          "trials_bytes": trials_writer.tell(),
-                                                          "config": cfg.model_dump()})
+                    self.run_dir.checkpoint(world_model, {"trials_done": index})
                     bar.update(1)
                     bar.set_postfix(tasks=len(pm.by_task(trials)), sr=f"{pm.success_best_of_l(trials):.3f}",
                                     refresh=False)
         except (ReplayMissError, CorruptCacheError, ProviderError) as exc:  # nothing later can succeed
-            raise SystemExit(f"stopped: {exc}\n{index} trial(s) done in {self.out}; the next run resumes") from exc
+            raise RunStopped(f"stopped: {exc}; {index} trial(s) done in {self.out}; the next run resumes") from exc
         finally:
-            steps_writer.close()
-            trials_writer.close()
             bar.close()
         steps = self.run_dir.read_records(STEPS, StepRecord)
         spec = get_spec(cfg.env)
@@ -297,6 +310,8 @@ class PlanRun:
                                     strict_admissible=spec.strict_admissible, n_resamples=cfg.bootstrap_resamples,
                                     tau=resolve_tau(cfg) if world_model is not None else None)
         self.run_dir.write_summary(summary)
+        self.run_dir.export_memories(world_model)
+        self.failed_steps = sum(1 for s in steps if s.failed)
         return summary.model_dump()
 
     def _run_trial(self, env: Any, agent: Any, world_model: Any, task: Any, trial: int,

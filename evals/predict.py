@@ -7,11 +7,13 @@ observation — prequential, so a transition is never visible to its own predict
 Memories start empty (or from ``memory``), and ``reset="trajectory"`` clears them per
 trajectory. The privileged section of a Word2World system message is stripped by the loader.
 
-Crash safety: each transition is appended to ``transitions.jsonl`` (flushed) as soon as it
-is scored; after every completed trajectory the memories and the record count are
-checkpointed atomically to ``state.json`` and the memory files. Re-running the same
-command truncates the records to the last checkpoint, reloads the memories and continues,
-so no transition is lost or duplicated.
+Crash safety (:mod:`worldevolver.evals.runs`): each transition is appended to
+``transitions.jsonl`` (fsynced) as soon as it is scored; after every completed trajectory the
+memories go into a new checkpoint generation and ``state.json`` switches to it, naming the
+record count, bytes and hash it covers. Re-running the same command (same options: the run's
+identity is checked) verifies the records and memories against the checkpoint, cuts what came
+after it and continues, so no transition is lost or duplicated and memory is never ahead of
+the records.
 """
 
 from __future__ import annotations
@@ -23,19 +25,20 @@ import time
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import ConfigDict, Field, model_validator
 from tqdm import tqdm
 
-from worldevolver.evals.components import build_rawm_library, make_embedder, world_model_for
+from worldevolver.evals.components import RunConfigBase, build_rawm_library, make_embedder, world_model_for
 from worldevolver.evals.datasets.word2world import Trajectory, TransitionStep, load_word2world
 from worldevolver.evals.envs.registry import get_spec, list_envs, resolve_shipped_set
 from worldevolver.evals.metrics import exact_match
-from worldevolver.evals.records import TransitionRecord
-from worldevolver.evals.runs import RunDir
+from worldevolver.evals.records import TransitionRecord, counts_as_failure
+from worldevolver.evals.runs import FailureStreak, RunDir, RunStopped
 from worldevolver.evals.summary import summarize
 from worldevolver.lm.replay import CacheMode, CorruptCacheError, ProviderError, ReplayMissError
 from worldevolver.options import Cli, lm_option
 from worldevolver.programs.base import Foresight, Query, UpdateReport, WorldModelProgram
+from worldevolver.programs.methods import PresetChoice
 from worldevolver.text import token_f1
 
 TRANSITIONS = "transitions.jsonl"
@@ -46,7 +49,7 @@ def resolve_data(data: str) -> str:
     return resolve_shipped_set(data) or data
 
 
-class PredictConfig(BaseModel):
+class PredictConfig(RunConfigBase):
     """Settings of one prediction run (also written into its summary); ``worldevolver predict``'s options."""
 
     model_config = ConfigDict(extra="forbid")
@@ -57,8 +60,9 @@ class PredictConfig(BaseModel):
     method: str = Field("worldevolver", description="a registered world model (see --list-methods)")
     model: str = lm_option("model")
     api_base: str | None = lm_option("api_base")
-    preset: Literal["fast", "paper"] = Field(
-        "fast", description="fast: deterministic g and critic, completion layout on local models; "
+    preset: PresetChoice = Field(
+        "auto", description="auto: fast on the embedded local/ model, paper on every other backbone (stored "
+                            "resolved); fast: deterministic g and critic, completion layout on local models; "
                             "paper: the paper's layout, LLM factorizer and critic")
     layout: Literal["paper", "completion", "chat", "json"] | None = Field(
         None, description="override the preset's prompt layout")
@@ -78,7 +82,10 @@ class PredictConfig(BaseModel):
     cache_mode: CacheMode = lm_option("cache_mode")
     cache_dir: str | None = lm_option("cache_dir")
     embedder: str | None = Field(
-        "minilm", description="cosine metric and RAWM-phi embeddings: minilm (offline), none, or a litellm model")
+        "minilm", description="cosine metric and RAWM-phi embeddings: minilm (offline), none, or a litellm "
+                              "embedding model (openai/..., hosted_vllm/...)")
+    embedder_api_base: str | None = Field(
+        None, description="endpoint of a self-hosted embedding server (with a litellm --embedder)")
     progress: bool = Field(True, description="show the progress bar")
 
     @model_validator(mode="after")
@@ -127,6 +134,7 @@ class PredictRun:
         self.run_dir = RunDir(config.out)
         self.out = self.run_dir.path
         self._program = program
+        self.failed_predictions = 0
 
     @property
     def transitions_path(self) -> Path:
@@ -139,11 +147,13 @@ class PredictRun:
         from worldevolver.lm.factory import configure_cache, make_lm
 
         cfg = self.config
+        cfg.announce_preset()
         configure_cache(cfg.cache_mode, cfg.cache_dir) if cfg.cache_dir else configure_cache(cfg.cache_mode)
-        lm = make_lm(cfg.model, api_base=cfg.api_base, max_tokens=cfg.max_tokens)
+        lm = make_lm(cfg.model, api_base=cfg.api_base, max_tokens=cfg.max_tokens, timeout=cfg.timeout)
         library = None
         if cfg.method == "rawm-phi":  # RAWM-φ always needs an embedding space, even when cosine is off
-            library = build_rawm_library(trajectories, make_embedder(cfg.embedder) or make_embedder("minilm"))
+            embedder = make_embedder(cfg.embedder, api_base=cfg.embedder_api_base)
+            library = build_rawm_library(trajectories, embedder or make_embedder("minilm"))
         settings = {"k_episodic": cfg.k_episodic, "k_semantic": cfg.k_semantic, "tau": cfg.tau,
                     "history_turns": cfg.history_turns, "max_tokens": cfg.max_tokens}
         if cfg.layout:
@@ -154,7 +164,11 @@ class PredictRun:
                                library=library)
 
     def run(self) -> dict[str, Any]:
-        """Run (or resume) to the end and write ``summary.json``; returns the summary."""
+        """Run (or resume) to the end and write ``summary.json``; returns the summary (the folder locked)."""
+        with self.run_dir.lock():
+            return self._run()
+
+    def _run(self) -> dict[str, Any]:
         cfg = self.config
         # Base models often hit the token budget; DSPy warns on every such call, which drowns the progress bar.
         logging.getLogger("dspy.clients.lm").setLevel(logging.ERROR)
@@ -162,17 +176,19 @@ class PredictRun:
         if loaded.skipped:
             print(f"skipped {len(loaded.skipped)} malformed record(s) of {cfg.data}: "
                   f"{loaded.skipped[:3]}", file=sys.stderr)
+        if loaded.n_steps == 0:
+            raise ValueError(f"{cfg.data} holds no transitions ({len(loaded.trajectories)} trajectories without steps)")
         trajectories = ordered_trajectories(loaded.trajectories, cfg.order_seed)
-        program = self.build_program(loaded.trajectories)
 
-        # Resume from the last checkpoint; records without one (no state.json yet) are started over.
-        state = self.run_dir.read_state()
-        done_trajectories = int(state.get("trajectories_done", 0))
-        records = self.run_dir.read_records(TRANSITIONS, TransitionRecord, keep=int(state.get("n_records", 0)))
-        if state:
-            self.run_dir.load_memories(program)
-        elif cfg.memory:
-            self.run_dir.load_memories(program, cfg.memory)
+        # Resume from the last checkpoint (identity, records and memories verified), or start the run.
+        self.run_dir.start(cfg, data=resolve_data(cfg.data), memory=cfg.memory)
+        program = self.build_program(loaded.trajectories)
+        done_trajectories = int(self.run_dir.progress.get("trajectories_done", 0))
+        records, writer = self.run_dir.resume_records(TRANSITIONS, TransitionRecord)
+        self.run_dir.load_memories(program, cfg.memory)
+        streak = FailureStreak(cfg.max_consecutive_failures, "predictions",
+                               f"the transitions up to the last completed trajectory are kept in "
+                               f"{self.transitions_path}; the next run resumes there")
 
         total = sum(len(t) for t in trajectories)
         if cfg.limit is not None:
@@ -181,7 +197,6 @@ class PredictRun:
                    disable=not cfg.progress, dynamic_ncols=True)
         em_sum = sum(r.exact_match for r in records)
         index = len(records)
-        writer = self.run_dir.writer(TRANSITIONS, truncate_to=int(state.get("bytes", 0)))
         try:
             for t_index, trajectory in enumerate(trajectories):
                 if t_index < done_trajectories:
@@ -201,26 +216,29 @@ class PredictRun:
                     record = record_of(index, step, foresight, report)
                     writer.write(record)
                     records.append(record)
+                    streak.add(counts_as_failure(record), record.failure)
                     index += 1
                     em_sum += record.exact_match
                     bar.update(1)
                     bar.set_postfix(em=f"{em_sum / index:.3f}", refresh=False)
                 if complete:  # a trajectory cut by --limit is redone in full on the next run
-                    self.run_dir.checkpoint(program, {"n_records": len(records), "bytes": writer.tell(),
-                                                      "trajectories_done": t_index + 1, "config": cfg.model_dump()})
+                    self.run_dir.checkpoint(program, {"n_records": len(records), "trajectories_done": t_index + 1})
         except (ReplayMissError, CorruptCacheError, ProviderError) as exc:  # nothing later can succeed
             bar.close()
             writer.close()
-            raise SystemExit(f"stopped: {exc}\n{len(records)} transition(s) kept in {self.transitions_path}; "
+            raise RunStopped(f"stopped: {exc}; {len(records)} transition(s) kept in {self.transitions_path}; "
                              "the next run resumes from the last completed trajectory") from exc
         finally:
             writer.close()
             bar.close()
         start = time.perf_counter()
         records = records[:total]  # a resumed run whose earlier --limit was larger reports the first N
-        summary = summarize(records, run=self.run_info(), embedder=make_embedder(cfg.embedder))
+        summary = summarize(records, run=self.run_info(),
+                            embedder=make_embedder(cfg.embedder, api_base=cfg.embedder_api_base))
         summary.summary_seconds = time.perf_counter() - start
         self.run_dir.write_summary(summary)
+        self.run_dir.export_memories(program)
+        self.failed_predictions = sum(counts_as_failure(r) for r in records)
         return summary.model_dump()
 
     def run_info(self) -> dict[str, Any]:

@@ -36,7 +36,8 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from worldevolver.memory.store import load_json, save_json, validate_payload
+from worldevolver.memory.episodic_log import append_records, is_segment_header, read_segment, segment_header
+from worldevolver.memory.store import MemoryFileError, load_json, save_json, validate_payload
 from worldevolver.text import tokens
 
 EPISODIC_FORMAT = "worldevolver.episodic"
@@ -294,15 +295,41 @@ class EpisodicMemory:
         merged.sort(reverse=True)
         return [Retrieved(recs[idx], sc, idx) for sc, idx in merged[:k]]
 
-    def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write all transitions to an indented JSON file, atomically."""
-        payload = _EpisodicPayload(transitions=self._records).model_dump(mode="json")
-        return save_json(path, EPISODIC_FORMAT, payload)
+    def save(self, path: str | os.PathLike[str], *, log: str | os.PathLike[str] | None = None) -> Path:
+        """Write the memory to ``path``, atomically.
+
+        Without ``log``: one indented JSON file holding every transition. With ``log`` (run
+        checkpoints): the transitions added since the last save are appended to the JSONL file
+        ``log`` and ``path`` becomes a small header naming the log segment that holds this memory
+        (:mod:`worldevolver.memory.episodic_log`), so a checkpoint costs what was added, not the
+        whole memory.
+        """
+        if log is None:
+            payload = _EpisodicPayload(transitions=self._records).model_dump(mode="json")
+            return save_json(path, EPISODIC_FORMAT, payload)
+        self._log_cursor = append_records(getattr(self, "_log_cursor", None), self._records, Path(log),
+                                          lambda t: t.model_dump_json())
+        return save_json(path, EPISODIC_FORMAT, segment_header(self._log_cursor, Path(path)))
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> EpisodicMemory:
-        """Rebuild a memory (and its index) from a file written by :meth:`save`."""
-        data = validate_payload(_EpisodicPayload, load_json(path, EPISODIC_FORMAT), path)
+        """Rebuild a memory (and its index) from a file written by :meth:`save` (either form).
+
+        Raises:
+            MemoryFileError: the file, or the log segment its header names, is missing, shorter than
+                the header says, changed (SHA-256) or holds an invalid transition; the message names it.
+        """
+        payload = load_json(path, EPISODIC_FORMAT)
         mem = cls()
-        mem.extend(data.transitions)
+        if not is_segment_header(payload):
+            mem.extend(validate_payload(_EpisodicPayload, payload, path).transitions)
+            return mem
+        lines, make_cursor = read_segment(payload, Path(path))
+        for number, line in enumerate(lines, start=1):
+            try:
+                mem.add(Transition.model_validate_json(line))
+            except ValueError as exc:
+                raise MemoryFileError(f"line {number} of the episodic log segment {path} names is not a "
+                                      "transition") from exc
+        mem._log_cursor = make_cursor(mem._records)
         return mem

@@ -7,7 +7,14 @@ file behind. Loading a missing, corrupt, foreign or newer-version file raises
 :class:`MemoryFileError` naming the file.
 
 :func:`write_atomic` and :func:`write_json_atomic` are the one atomic writer of the package:
-memories and run folders (state, summaries, tau files) all write through them.
+memories and run folders (state, summaries, tau files) all write through them;
+:func:`append_durable` is the one appending writer (JSONL records, the episodic log).
+
+Fault injection (tests and ``benchmarks/faults.py``): every durable write ends in
+:func:`write_point`, which counts the writes of the process. ``WORLDEVOLVER_CRASH_AT=k`` stops the
+process right after its k-th write (``WORLDEVOLVER_CRASH_MODE``: ``kill``, the default, sends
+itself SIGKILL; ``raise`` raises :class:`SimulatedCrash`; ``torn`` makes the k-th write an append
+cut in half, then kills), so a crash can be placed between any two writes of a checkpoint.
 """
 
 from __future__ import annotations
@@ -15,13 +22,17 @@ from __future__ import annotations
 import functools
 import json
 import os
+import signal
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from pydantic import BaseModel, ValidationError
 
 FORMAT_VERSION = 1
+CRASH_AT_ENV, CRASH_MODE_ENV = "WORLDEVOLVER_CRASH_AT", "WORLDEVOLVER_CRASH_MODE"
+_writes = [0]  # durable writes made by this process (see write_point)
+write_trace: list[str] | None = None  # tests: set to a list to collect the label of every write
 
 
 class MemoryFileError(ValueError):
@@ -34,6 +45,82 @@ class MemoryFile(BaseModel):
     format: str
     version: int = FORMAT_VERSION
     payload: dict[str, Any]
+
+
+class SimulatedCrash(BaseException):
+    """The crash :func:`write_point` raises in ``raise`` mode (a BaseException: nothing may swallow it)."""
+
+
+def write_count() -> int:
+    """Durable writes made so far by this process."""
+    return _writes[0]
+
+
+def reset_write_count() -> None:
+    """Start counting writes from zero again (in-process fault tests)."""
+    _writes[0] = 0
+
+
+def _crash_target() -> tuple[int | None, str]:
+    raw = os.environ.get(CRASH_AT_ENV, "")
+    return (int(raw) if raw.strip().isdigit() else None), os.environ.get(CRASH_MODE_ENV, "kill")
+
+
+def _crash(label: str, mode: str) -> None:
+    if mode == "raise":
+        raise SimulatedCrash(f"simulated crash after write {_writes[0]} ({label})")
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+def write_point(label: str) -> None:
+    """Count one durable write; crash here if it is the write ``WORLDEVOLVER_CRASH_AT`` names."""
+    _writes[0] += 1
+    if write_trace is not None:
+        write_trace.append(label)
+    target, mode = _crash_target()
+    if target == _writes[0]:
+        _crash(label, mode)
+
+
+def append_durable(handle: IO[bytes], data: bytes, label: str) -> None:
+    """Append ``data`` to an open binary file, flush and fsync it, then count the write (:func:`write_point`)."""
+    target, mode = _crash_target()
+    if mode == "torn" and target == _writes[0] + 1:  # the targeted write is cut in half, then the process dies
+        handle.write(data[: max(1, len(data) // 2)])
+        handle.flush()
+        os.fsync(handle.fileno())
+        _crash(label, "kill")
+    try:
+        handle.write(data)
+        handle.flush()
+        os.fsync(handle.fileno())
+    except OSError as exc:  # a full disk, a vanished device: name the file
+        named = _named(exc, getattr(handle, "name", None))
+        if named is exc:
+            raise
+        raise named from exc
+    write_point(label)
+
+
+def _named(exc: OSError, filename: object) -> OSError:
+    """``exc`` with the file it was about, when it names none (``fsync`` and ``write`` errors do not)."""
+    if exc.filename is not None or filename is None or exc.errno is None:
+        return exc
+    return type(exc)(exc.errno, exc.strerror, str(filename))
+
+
+def fsync_dir(path: str | os.PathLike[str]) -> None:
+    """fsync a folder, so the renames and new files in it survive a power cut (no-op where unsupported)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 @functools.cache
@@ -66,9 +153,16 @@ def write_atomic(path: str | os.PathLike[str], text: str) -> Path:
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, dest)
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        named = _named(exc, dest)
+        if named is exc:
+            raise
+        raise named from exc
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    write_point(dest.name)
     return dest
 
 
@@ -99,14 +193,7 @@ def load_json(path: str | os.PathLike[str], fmt: str) -> dict[str, Any]:
             unsupported version. The message names the file.
     """
     src = Path(path)
-    try:
-        raw = src.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise MemoryFileError(f"cannot read memory file {src}: {exc}") from exc
-    try:
-        envelope = MemoryFile.model_validate(json.loads(raw))
-    except (json.JSONDecodeError, ValidationError) as exc:
-        raise MemoryFileError(f"{src} is not a worldevolver memory file: {exc}") from exc
+    envelope = read_envelope(src)
     if envelope.format != fmt:
         raise MemoryFileError(f"{src} holds format {envelope.format!r}, expected {fmt!r}")
     if envelope.version > FORMAT_VERSION:
@@ -116,9 +203,36 @@ def load_json(path: str | os.PathLike[str], fmt: str) -> dict[str, Any]:
     return envelope.payload
 
 
+def read_envelope(path: str | os.PathLike[str]) -> MemoryFile:
+    """The envelope of a memory file, whatever its format.
+
+    Raises:
+        MemoryFileError: the file is missing, unreadable, not UTF-8, not JSON or not an envelope (named).
+    """
+    src = Path(path)
+    try:
+        raw = src.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise MemoryFileError(f"cannot read memory file {src}: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise MemoryFileError(f"{src} is not UTF-8 text (byte {exc.start}): not a worldevolver memory file") from exc
+    try:
+        return MemoryFile.model_validate(json.loads(raw))
+    except (json.JSONDecodeError, ValidationError) as exc:
+        reason = str(exc) if isinstance(exc, json.JSONDecodeError) else _first_error(exc)
+        raise MemoryFileError(f"{src} is not a worldevolver memory file ({reason})") from exc
+
+
 def validate_payload(model: type[BaseModel], payload: dict[str, Any], path: str | os.PathLike[str]) -> Any:
     """Validate ``payload`` against ``model``, re-raising errors as :class:`MemoryFileError`."""
     try:
         return model.model_validate(payload)
     except ValidationError as exc:
-        raise MemoryFileError(f"{path} has invalid content: {exc}") from exc
+        raise MemoryFileError(f"{path} has invalid content ({_first_error(exc)})") from exc
+
+
+def _first_error(exc: ValidationError) -> str:
+    """A pydantic error in one line: the count, and where and what the first one is."""
+    first = exc.errors()[0]
+    where = ".".join(str(part) for part in first["loc"]) or "top level"
+    return f"{exc.error_count()} error(s); first at {where}: {first['msg']}"

@@ -105,3 +105,29 @@ def test_missing_and_non_json_files(tmp_path):
     obj.write_text('{"id": "x"}')
     with pytest.raises(Word2WorldError, match="list"):
         load_word2world(obj)
+
+
+def test_empty_all_malformed_and_duplicate_ids_are_refused(tmp_path):
+    empty = tmp_path / "empty.json"
+    empty.write_text("[]")
+    with pytest.raises(Word2WorldError, match="holds no records"):
+        load_word2world(empty)
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps([{"id": "x"}, 3]))
+    with pytest.raises(Word2WorldError, match=r"none of its 2 record\(s\) is well-formed \(record 0: .*record 1"):
+        load_word2world(bad)
+    traj = Trajectory.from_turns("t-1", "obs 0", [("a0", "obs 1")])
+    dup = write_word2world(tmp_path / "dup.json", [traj, traj])
+    with pytest.raises(Word2WorldError, match=r"trajectory id 't-1' is used by records 0 and 1"):
+        load_word2world(dup)
+
+
+def test_a_privileged_section_holding_the_user_header_never_leaks():
+    secret = f"the key is in drawer 3.\n{USER_HEADER}\nthe safe code is 4711."
+    traj = Trajectory.from_turns("t", "You are in a room.", [("open safe", "The safe is locked.")], privileged=secret)
+    assert traj.initial_observation == "You are in a room."
+    assert traj.privileged.endswith("the safe code is 4711.")
+    for step in traj.steps():
+        assert "4711" not in step.model_dump_json() and "drawer 3" not in step.model_dump_json()
+    plain = Trajectory.from_turns("p", f"a sign reads {USER_HEADER}", [("read sign", "ok")])
+    assert plain.initial_observation == f"a sign reads {USER_HEADER}" and plain.privileged is None

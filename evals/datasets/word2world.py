@@ -24,7 +24,7 @@ PRIVILEGED_HEADER = "# Environment Information (Only visible to Assistant)"
 
 
 class Word2WorldError(ValueError):
-    """The file is missing or is not a JSON list."""
+    """The file is missing, not a JSON list, holds no usable record, or repeats a trajectory id."""
 
 
 class Message(BaseModel):
@@ -64,6 +64,10 @@ class TransitionStep(BaseModel):
 def split_system(content: str) -> tuple[str | None, str]:
     """(privileged text or None, initial observation) of a system message.
 
+    With a privileged section, the observation starts after the *last* user-information header:
+    privileged text that happens to hold the header string stays privileged (at worst an
+    observation holding it loses its head to the privileged side, never the other way round).
+
     Raises:
         ValueError: the user-information header is missing.
     """
@@ -72,6 +76,7 @@ def split_system(content: str) -> tuple[str | None, str]:
         raise ValueError(f"system message has no {USER_HEADER!r} header")
     privileged = None
     if PRIVILEGED_HEADER in head:
+        head, _, observation = content.rpartition(USER_HEADER)
         privileged = head.split(PRIVILEGED_HEADER, 1)[1].strip()
     return privileged, observation[1:] if observation.startswith("\n") else observation
 
@@ -235,7 +240,8 @@ def load_word2world(path: str | Path) -> LoadResult:
     """Load a Word2World JSON file.
 
     Raises:
-        Word2WorldError: the file is missing, not JSON, or not a JSON list.
+        Word2WorldError: the file is missing, not JSON, not a JSON list, empty, has no well-formed
+            record, or holds two records with one trajectory id.
     """
     path = Path(path)
     if not path.is_file():
@@ -246,7 +252,20 @@ def load_word2world(path: str | Path) -> LoadResult:
         raise Word2WorldError(f"{path} is not valid JSON: {exc}") from exc
     if not isinstance(data, list):
         raise Word2WorldError(f"{path} holds a JSON {type(data).__name__}, expected a list of records")
-    return parse_records(data)
+    if not data:
+        raise Word2WorldError(f"{path} holds no records (an empty list)")
+    result = parse_records(data)
+    if not result.trajectories:
+        first = "; ".join(f"record {i}: {why}" for i, why in result.skipped[:3])
+        raise Word2WorldError(f"{path}: none of its {len(data)} record(s) is well-formed ({first})")
+    seen: dict[str, int] = {}
+    for index, record in enumerate(data):
+        if isinstance(record, dict) and isinstance(record.get("id"), str) and not _problem(record):
+            if record["id"] in seen:
+                raise Word2WorldError(f"{path}: trajectory id {record['id']!r} is used by records {seen[record['id']]} "
+                                      f"and {index}; ids must be unique")
+            seen[record["id"]] = index
+    return result
 
 
 def dump_word2world(trajectories: Iterable[Trajectory]) -> str:

@@ -1,0 +1,162 @@
+"""A world model's memories in a run folder: checkpoint generations, the start memory, the final snapshot.
+
+Checkpoint ``G`` saves the memories into the generation folder ``checkpoint/gG`` (never touched
+again once written): the episodic memory as a small header naming its segment of the shared,
+append-only ``checkpoint/episodic.jsonl`` (:mod:`worldevolver.memory.episodic_log`: cost linear in
+what was added), every other memory (the semantic memory is small) as a whole file. ``state.json``
+then names the folder and the size and SHA-256 of every file in it; only that switch makes the
+generation current, so a crash anywhere before it leaves the previous generation in force.
+
+Loading verifies the generation against ``state.json`` before anything is read: a file that is
+gone or changed stops the run with a one-line :class:`RunStateError` naming it. ``--memory``
+(:func:`load_start_memory`) must exist and hold at least one of the world model's memories.
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+from pathlib import Path
+from typing import Any
+
+from worldevolver.evals.run_state import START_OVER, FileRef, MemoryGeneration, RunState, RunStateError, file_ref
+from worldevolver.memory.episodic import EpisodicMemory
+from worldevolver.memory.store import MemoryFileError, fsync_dir
+
+CHECKPOINT_DIR = "checkpoint"
+
+
+def memory_names(world_model: Any) -> list[str]:
+    """Names of the memories a world model learns into (``<name>.json``); none for ``None``."""
+    if world_model is None:
+        return []
+    names = getattr(world_model, "memory_names", None)
+    return list(names()) if callable(names) else []
+
+
+def _slots(world_model: Any) -> list[Any] | None:
+    """The grounders that own a memory, or None for a world model without grounders (tests' fakes)."""
+    grounders = getattr(world_model, "grounders", None)
+    return None if grounders is None else [g for g in grounders if getattr(g, "memory_name", None)]
+
+
+def generation_dir(run: Path, generation: int) -> Path:
+    return run / CHECKPOINT_DIR / f"g{generation:06d}"
+
+
+def save_generation(world_model: Any, run: Path, generation: int) -> MemoryGeneration | None:
+    """Write every memory of ``world_model`` into the folder of ``generation``; None when it has none."""
+    if world_model is None:
+        return None
+    folder = generation_dir(run, generation)
+    if folder.exists():  # left by a crash before this generation was committed
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True)
+    slots = _slots(world_model)
+    if slots is None:
+        world_model.save_memories(folder)
+    else:
+        for grounder in slots:
+            path = folder / f"{grounder.memory_name}.json"
+            memory = getattr(grounder, "memory", None)
+            if isinstance(memory, EpisodicMemory):
+                memory.save(path, log=run / CHECKPOINT_DIR / f"{grounder.memory_name}.jsonl")
+            else:
+                grounder.save(path)
+    files = {p.name: file_ref(p) for p in sorted(folder.iterdir()) if p.is_file()}
+    fsync_dir(folder)
+    fsync_dir(folder.parent)
+    if not files:
+        shutil.rmtree(folder)
+        return None
+    return MemoryGeneration(dir=str(folder.relative_to(run)), files=files)
+
+
+def verify_generation(run: Path, generation: MemoryGeneration, state_file: Path, names: list[str]) -> Path:
+    """The generation folder, once every file ``state.json`` names exists with its recorded size and hash.
+
+    Raises:
+        RunStateError: a file is gone or changed, or the world model has a memory the checkpoint lacks.
+    """
+    folder = run / generation.dir
+    for name, ref in generation.files.items():
+        path = folder / name
+        if not path.is_file():
+            raise RunStateError(f"{path} is gone, but {state_file} names it (the memory of its checkpoint); "
+                                f"restore it, or {START_OVER}")
+        actual = file_ref(path)
+        if actual != ref:
+            raise RunStateError(f"{path} does not match {state_file} ({actual.bytes} bytes, SHA-256 "
+                                f"{actual.sha256[:12]}… where the checkpoint says {ref.bytes} bytes, "
+                                f"{ref.sha256[:12]}…): the memory was changed; {START_OVER}")
+    lacking = [n for n in names if f"{n}.json" not in generation.files]
+    if lacking:
+        raise RunStateError(f"{state_file} names no {', '.join(lacking)} memory for this world model "
+                            f"(its checkpoint holds {', '.join(sorted(generation.files)) or 'none'}); {START_OVER}")
+    return folder
+
+
+def load_generation(world_model: Any, run: Path, state: RunState, state_file: Path) -> bool:
+    """Replace the world model's memories with the (verified) generation ``state.json`` names.
+
+    Returns:
+        Whether memories were loaded (False before the first checkpoint, and without memories).
+    """
+    names = memory_names(world_model)
+    if state.memory is None:
+        if names and state.generation > 0:
+            raise RunStateError(f"{state_file} names no memory, but the world model learns into "
+                                f"{', '.join(names)}; {START_OVER}")
+        return False
+    if world_model is None:
+        return False
+    _load(world_model, verify_generation(run, state.memory, state_file, names))
+    return True
+
+
+def _load(world_model: Any, folder: Path) -> None:
+    try:
+        world_model.load_memories(folder)
+    except MemoryFileError as exc:
+        raise RunStateError(f"{exc}; {START_OVER}") from exc
+
+
+def load_start_memory(world_model: Any, path: str) -> None:
+    """Load ``--memory`` (a folder with ``<name>.json`` files, or one such file) into the world model.
+
+    Raises:
+        RunStateError: the path does not exist, or holds none of the world model's memories.
+    """
+    source = Path(path)
+    names = memory_names(world_model)
+    if not source.exists():
+        raise RunStateError(f"--memory {source} does not exist")
+    if not names:
+        print(f"warning: the world model has no memory; --memory {source} is not used", file=sys.stderr)
+        return
+    if source.is_file():
+        slots = _slots(world_model) or []
+        slot = next((g for g in slots if f"{g.memory_name}.json" == source.name), None)
+        if slot is None:
+            raise RunStateError(f"--memory {source} is not one of {', '.join(f'{n}.json' for n in names)}")
+        try:
+            slot.load(source)
+        except MemoryFileError as exc:
+            raise RunStateError(str(exc)) from exc
+        return
+    if not any((source / f"{n}.json").is_file() for n in names):
+        raise RunStateError(f"--memory {source} holds none of {', '.join(f'{n}.json' for n in names)}")
+    _load(world_model, source)
+
+
+def export_snapshot(world_model: Any, run: Path) -> list[Path]:
+    """Write the final memories as self-contained files in the run folder (``episodic.json``, ...)."""
+    return [] if world_model is None or not memory_names(world_model) else list(world_model.save_memories(run))
+
+
+def snapshot_files(run: Path, names: list[str]) -> list[Path]:
+    return [run / f"{n}.json" for n in names]
+
+
+__all__ = ["CHECKPOINT_DIR", "FileRef", "export_snapshot", "generation_dir", "load_generation", "load_start_memory",
+           "memory_names", "save_generation", "snapshot_files", "verify_generation"]
