@@ -20,7 +20,7 @@ Presets (measured side by side in ``docs/results.md``):
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import dspy
@@ -45,12 +45,20 @@ FAST_CARD_STATE_WORDS = 12
 
 @dataclass(frozen=True)
 class Method:
-    """One world-model method: its program class, the signature it asks and its grounders, in prompt order."""
+    """One world-model method.
+
+    Attributes:
+        program: the program class.
+        signature: the signature it asks (None for the programs that call no LLM).
+        grounders: the grounding sources it shows, in prompt order.
+        options: extra constructor arguments it takes (``make_env``, ``corruption_rate``).
+        description: one line for ``--list-methods`` and the docs.
+    """
 
     program: type[WorldModelProgram]
     signature: type[dspy.Signature] | None = None
     grounders: tuple[str, ...] = ()
-    options: tuple[str, ...] = field(default=(), metadata={"doc": "extra constructor arguments it takes"})
+    options: tuple[str, ...] = ()
     description: str = ""
 
 
