@@ -29,7 +29,7 @@ from worldevolver.programs.agents import ExpertPolicy
 from worldevolver.programs.methods import build_world_model
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from _faults_lib import outputs  # noqa: E402  (the campaign's comparison, shared)
+from _faults_lib import canonical, outputs  # noqa: E402, F401  (the campaign's comparison, shared)
 
 DATA = Path(__file__).parent / "fixtures" / "alfworld_small.json"
 ARGS = ["predict", "--data", str(DATA), "--env", "alfworld", "--method", "retrieval-copy", "--embedder", "none",
