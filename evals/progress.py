@@ -100,3 +100,20 @@ class Progress:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def progress_mode(value: object) -> object:
+    """A config's ``progress`` value: the old bool switch becomes ``auto`` (True) or ``none`` (False).
+
+    For pydantic ``mode="before"`` validators of :data:`ProgressMode` fields, so records and calls
+    written with ``progress=False`` keep working.
+    """
+    if value is True:
+        return "auto"
+    if value is False:
+        return "none"
+    return value
+
+
+PROGRESS_HELP = ("progress display: bar (a terminal), plain (one line every N items with the running metric and the "
+                 "ETA, for CI logs), none; auto: bar when stderr is a terminal, else plain")

@@ -1,0 +1,70 @@
+"""``worldevolver export``: run folders as inspect_ai logs (for ``inspect view``) or as CSV / Parquet tables.
+
+* ``--format inspect``: one ``.eval`` log per run folder in ``--out`` (:mod:`~worldevolver.evals.export_inspect`);
+  then ``inspect view --log-dir OUT``.
+* ``--format csv`` / ``parquet``: per run folder ``<name>.transitions.<ext>`` (prediction runs) or
+  ``<name>.steps.<ext>`` and ``<name>.trials.<ext>`` (planning runs), the frames of
+  :mod:`~worldevolver.evals.frames`, readable back with ``frames.read_frame``. ``<name>`` is the
+  folder's name (with its parent's, ``parent-name``, when two folders share a name).
+
+Every folder is checked before anything is written; a folder that is not a finished prediction
+or planning run stops the command with a one-line error naming it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+FORMATS = ("inspect", "csv", "parquet")
+
+
+def table_names(folders: list[Path]) -> list[str]:
+    """A file-name stem per folder: its name, or ``parent-name`` where names repeat."""
+    names = [f.resolve().name for f in folders]
+    return [f"{f.resolve().parent.name}-{n}" if names.count(n) > 1 else n for f, n in zip(folders, names, strict=True)]
+
+
+def export_tables(folders: list[Path], out: Path, suffix: str) -> list[Path]:
+    """Write the record frames of every run folder as ``.csv`` or ``.parquet`` files in ``out``."""
+    from worldevolver.evals.export_common import run_kind
+    from worldevolver.evals.frames import plan_frame, records_frame, write_frame
+    from worldevolver.evals.report import load_summary
+
+    frames = []
+    for folder, name in zip(folders, table_names(folders), strict=True):
+        if run_kind(load_summary(folder)) == "predict":
+            frames.append((f"{name}.transitions.{suffix}", records_frame(folder)))
+        else:
+            frames += [(f"{name}.{kind}.{suffix}", plan_frame(folder, kind)) for kind in ("steps", "trials")]
+    return [write_frame(frame, out / file) for file, frame in frames]
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    folders = [Path(f) for f in args.runs]
+    out = Path(args.out)
+    if args.format == "inspect":
+        from worldevolver.evals.export_inspect import export_inspect
+
+        paths = export_inspect(folders, out, cosine=not args.no_cosine)
+    else:
+        paths = export_tables(folders, out, args.format)
+    for path in paths:
+        print(path)
+    if args.format == "inspect":
+        print(f"open them with: inspect view --log-dir {out}", file=sys.stderr)
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``export`` to the main CLI."""
+    parser = subparsers.add_parser("export", help="run folders as inspect_ai logs (inspect view) or CSV/Parquet")
+    parser.add_argument("runs", nargs="+", help="finished prediction or planning run folders")
+    parser.add_argument("--format", choices=FORMATS, default="inspect",
+                        help="inspect: one .eval log per run; csv / parquet: the record tables")
+    parser.add_argument("--out", required=True, help="folder to write into (created)")
+    parser.add_argument("--no-cosine", action="store_true",
+                        help="inspect: skip the per-transition cosine score (it embeds every prediction and gold "
+                             "with the run's embedder)")
+    parser.set_defaults(func=_cmd_export)

@@ -1,0 +1,130 @@
+"""``worldevolver export --format inspect``: real inspect_ai logs, read back with inspect_ai's own reader."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import pytest
+from test_frames import RULE_KEY, plan_run, predict_run
+
+from worldevolver.cli import main
+from worldevolver.evals.export_common import MissingExtraError
+from worldevolver.evals.export_inspect import export_inspect, run_log
+from worldevolver.evals.plan import TrialRecord
+from worldevolver.evals.records import read_jsonl
+from worldevolver.programs.planning import StepRecord
+
+pytest.importorskip("inspect_ai")
+from inspect_ai.log import read_eval_log  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    base = tmp_path_factory.mktemp("export")
+    pred, plan = predict_run(base), plan_run(base)
+    assert main(["export", "--format", "inspect", str(pred), str(plan), "--out", str(base / "logs")]) == 0
+    logs = {p.name.split("_")[1]: p for p in (base / "logs").glob("*.eval")}
+    return pred, plan, logs
+
+
+def test_prediction_run_round_trips_through_inspect_reader(exported):
+    pred, _, logs = exported
+    log = read_eval_log(str(logs["worldevolver-predict-alfworld-varied"]))
+    records, _ = read_jsonl(pred / "transitions.jsonl")
+    summary = json.loads((pred / "summary.json").read_text())
+    assert log.status == "success" and log.eval.model == "local/gemma-3-270m"
+    assert log.eval.task_args["method"] == "varied" and log.eval.metadata["summary"]["n"] == len(records)
+    assert len(log.samples) == len(records) == log.results.total_samples
+    metrics = {s.name: s.metrics["mean"].value for s in log.results.scores}
+    assert metrics["exact_match"] == pytest.approx(summary["exact_match"])
+    assert metrics["token_f1"] == pytest.approx(summary["token_f1_mean"])
+    assert "cosine" not in metrics  # the run had no embedder
+    for sample, record in zip(log.samples, records, strict=True):
+        assert sample.id == record.index + 1 and sample.epoch == 1
+        assert sample.target == record.gold and sample.output.completion == record.prediction
+        text = sample.input[0].text
+        assert text.endswith(f"Action: {record.action}") and "Current observation:" in text
+        assert sample.metadata["input_source"] == "data"
+        assert sample.scores["exact_match"].value == float(record.exact_match)
+        assert sample.scores["token_f1"].value == pytest.approx(record.token_f1)
+        meta = sample.metadata
+        assert meta["confidence"] == record.confidence and meta["visible"] == record.visible
+        assert meta["retrieved"] == record.retrieved and meta["rule_keys"] == record.rule_keys
+        assert meta["usage"]["prompt_tokens"] == record.usage.prompt_tokens == sample.output.usage.input_tokens
+        assert meta["extra"] == record.extra and meta["update_failures"] == record.update_failures
+        if record.rule_keys:
+            (rule,) = meta["rules_shown"]
+            assert rule["key"] == RULE_KEY and rule["evidence"] == 0.75 and rule["text"].startswith("Taking")
+        assert [e.event for e in sample.events] == ["sample_init", "model", "score", "score"]
+        assert sample.events[1].output.completion == record.prediction
+
+
+def test_planning_run_samples_are_episodes_with_trials_as_epochs(exported):
+    _, plan, logs = exported
+    log = read_eval_log(str(logs["worldevolver-plan-alfworld-expert-scripted"]))
+    trials, _ = read_jsonl(plan / "trials.jsonl", TrialRecord)
+    steps, _ = read_jsonl(plan / "steps.jsonl", StepRecord)
+    assert len(log.samples) == len(trials) == 4 and log.eval.config.epochs == 2
+    assert sorted((s.id, s.epoch) for s in log.samples) == [(1, 1), (1, 2), (2, 1), (2, 2)]
+    success = next(s for s in log.results.scores if s.name == "success")
+    assert set(success.metrics) == {"mean", "best_of_l", "success_at_1"}
+    by_trial = {(s.metadata["task_id"], s.metadata["trial"]): s for s in log.samples}  # the writer orders by epoch
+    for trial in trials:
+        sample = by_trial[(trial.task_id, trial.trial)]
+        episode = [s for s in steps if (s.task_id, s.trial) == (trial.task_id, trial.trial)]
+        assert sample.id == ["t1", "t2"].index(trial.task_id) + 1 and sample.epoch == trial.trial + 1
+        assert sample.scores["success"].value == float(trial.won)
+        assert sample.scores["progress"].value == trial.progress
+        assert sample.input[0].text == episode[0].observation
+        assert sample.output.completion.splitlines() == [s.final_action for s in episode]
+        assert [r["final_action"] for r in sample.metadata["step_records"]] == [s.final_action for s in episode]
+        shown = [m for m in sample.messages if (m.metadata or {}).get("foresight")]
+        assert len(shown) == sum(s.exposed and bool(s.foresight_shown) for s in episode) > 0
+        assert sum(e.event == "model" for e in sample.events) == len(episode) + len(shown)
+
+
+def test_export_is_reproducible_and_checks_every_folder_first(exported, tmp_path, capsys):
+    pred, plan, logs = exported
+    again = export_inspect([pred, plan], tmp_path / "again")
+    assert sorted(p.name for p in again) == sorted(p.name for p in logs.values())
+    assert main(["export", str(pred), str(tmp_path), "--out", str(tmp_path / "bad")]) == 2
+    assert "no summary.json" in capsys.readouterr().err and not (tmp_path / "bad").exists()
+
+
+def test_missing_inspect_ai_is_a_one_line_error(exported, monkeypatch):
+    pred, _, _ = exported
+    monkeypatch.setitem(sys.modules, "inspect_ai.log", None)  # import inspect_ai.log raises ImportError
+    with pytest.raises(MissingExtraError, match=r"pip install 'worldevolver\[inspect\]'"):
+        run_log(pred)
+
+
+def test_input_falls_back_to_the_action_when_the_data_file_is_gone(tmp_path):
+    pred = predict_run(tmp_path, limit=3)
+    summary = json.loads((pred / "summary.json").read_text())
+    summary["config"]["data"] = str(tmp_path / "gone.json")
+    (pred / "summary.json").write_text(json.dumps(summary))
+    log = run_log(pred)
+    assert all(s.metadata["input_source"] == "record" for s in log.samples)
+    assert log.samples[0].input[0].text.startswith("Action: ")
+
+
+class UnitEmbedder:
+    """Texts as unit vectors: [1, 0] when they mention "you", else [0, 1] (cosine 1 or 0)."""
+
+    def embed(self, texts):
+        import numpy as np
+
+        return np.asarray([[1.0, 0.0] if "you" in t.lower() else [0.0, 1.0] for t in texts])
+
+
+def test_cosine_is_scored_per_transition_with_the_runs_embedder(tmp_path, monkeypatch):
+    from worldevolver.evals import export_inspect_predict
+
+    pred = predict_run(tmp_path, limit=4)
+    monkeypatch.setattr(export_inspect_predict, "make_embedder", lambda name, api_base=None: UnitEmbedder())
+    log = run_log(pred)
+    records, _ = read_jsonl(pred / "transitions.jsonl")
+    expected = [float(("you" in r.prediction.lower()) == ("you" in r.gold.lower())) for r in records]
+    assert [s.scores["cosine"].value for s in log.samples] == expected
+    assert run_log(pred, cosine=False).samples[0].scores.keys() == {"exact_match", "token_f1"}
