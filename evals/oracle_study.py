@@ -1,0 +1,237 @@
+"""The oracle study (the paper's Figure 2): does foresight change a fixed agent's next action?
+
+Protocol, per step t of each trajectory of a transition file (file order, the first ``limit``
+steps), for each world model of ``world_models``:
+
+1. the agent sees the goal (the loader's ``task``), the first observation and the teacher's
+   prefix ``(a_0, o_1, ..., a_{t-1}, o_t)`` as executed turns, and drafts a0 (one policy call;
+   the draft is drawn once per step and shared by every world model of the run, so the
+   comparison is paired);
+2. the world model predicts the next observation for a0 in the environment's canonical command form
+   (what the simulator executes; ALFWorld's ``put X in/on Y`` is asked as ``move X to Y``, so the
+   noisy oracle never "corrupts" into the same command) (``none``: nothing); ``oracle`` replays
+   the teacher's prefix in a second simulator and steps a0 (the real reply), ``noisy-oracle``
+   corrupts it as documented in :mod:`worldevolver.programs.oracle`; the shadow simulator is built
+   as the transition set was (the spec's ``builder_kwargs``), and the oracle's task is the record's
+   ``task_id``;
+3. if the prediction passes the gate (``visible``; τ: ``--tau``, else the paper's τ for the gated
+   methods unless ``--foresight always``, else always), the agent revises (second policy call,
+   :meth:`~worldevolver.programs.agents.Agent.revise`), else a1 = a0;
+4. a1 and a0 are scored against the teacher's a_t: normalised exact match after the environment's
+   canonical command form (:attr:`~worldevolver.evals.envs.spec.EnvSpec.canonical_action`; strict
+   string equality is kept too);
+5. memory world models evolve along the *teacher's* transitions: the world model predicts for
+   a_t (the draft's prediction when a0 = a_t; else one more call, never shown) and is updated with
+   the real o_{t+1} of the file, as in ``predict``. Nothing is executed: the next step starts from
+   the teacher's prefix again, so Algorithm 1's step 7 (re-predicting a changed action) is skipped.
+
+Files: ``DIR/<world model>/`` is one resumable run (:class:`~worldevolver.evals.runs.RunDir`:
+``steps.jsonl`` of :class:`OracleStepRecord`, checkpoint after every step, its ``summary.json``);
+``DIR/summary.json`` (:class:`~worldevolver.evals.oracle_study_metrics.OracleStudySummary`) holds
+``action_accuracy`` per world model, and ``DIR/oracle_study.png`` the bar chart.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from worldevolver.evals.components import RunConfigBase
+from worldevolver.evals.datasets.word2world import Trajectory, TransitionStep
+from worldevolver.evals.envs.registry import list_envs, resolve_shipped_set
+from worldevolver.evals.envs.spec import EnvSpec
+from worldevolver.evals.progress import ProgressMode
+from worldevolver.lm.replay import CacheMode
+from worldevolver.lm.usage import Usage
+from worldevolver.options import Cli, lm_option
+from worldevolver.programs.agents import CHECK_VALID_ACTIONS, AgentDecision, AgentView, Turn, list_agents
+from worldevolver.programs.base import Foresight, Query, UpdateReport
+from worldevolver.programs.methods import PRESET_BUDGETS, PresetChoice, method_of
+from worldevolver.programs.oracle import OracleWorldModel
+from worldevolver.text import normalize
+
+STEPS = "steps.jsonl"
+ORACLES = ("oracle", "noisy-oracle")
+
+
+class OracleStudyConfig(RunConfigBase):
+    """Settings of one oracle study (``worldevolver oracle-study``'s options)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    data: str = Field(description="a Word2World JSON file, or a shipped set: alfworld-small, scienceworld-small, ...")
+    env: Annotated[str, Cli(choices=list_envs)] = Field(description="the environment the transitions come from")
+    agent: Annotated[str, Cli(choices=list_agents)] = Field("react", description="a registered agent")
+    world_models: str = Field("none,noisy-oracle,oracle", description="comma-separated: none, oracle, noisy-oracle "
+                                                                       "or any registered world model")
+    model: str = lm_option("model")
+    api_base: str | None = lm_option("api_base")
+    preset: PresetChoice = Field("auto", description="auto (fast on local/, paper elsewhere), fast or paper")
+    layout: Literal["paper", "completion"] | None = Field(None, description="override the preset's prompt layout")
+    limit: int | None = Field(None, ge=1, description="the first N steps of the file (file order)")
+    tau: float | None = Field(None, description="selective-foresight threshold for every world model")
+    foresight: Literal["gated", "always"] = Field(
+        "gated", description="always: show every prediction (no gate, also for the gated methods)")
+    corruption_rate: float = Field(0.3, ge=0.0, le=1.0, description="noisy-oracle corruption rate")
+    temperature: float = lm_option("temperature")
+    seed: int = lm_option("seed")
+    top_p: float = lm_option("top_p")
+    agent_max_tokens: Annotated[int | None, Cli(flag="--max-tokens")] = Field(
+        None, ge=1, description="the agent's completion budget per call (default: paper 512, fast 128)")
+    wm_max_tokens: int | None = Field(
+        None, ge=1, description="the world model's completion budget per call (default: paper 512, fast 160)")
+    history_token_budget: int | None = Field(
+        None, ge=0, description="tokens of interaction history the agent is shown (default: paper 24000, fast 2000)")
+    embedder: str = Field("minilm", description="rawm-phi's library embeddings: minilm or a litellm embedding model")
+    embedder_api_base: str | None = Field(None, description="endpoint of a self-hosted embedding server")
+    out: str | None = Field(None, description="study folder (default runs/oracle-study/<env>-<agent>)")
+    cache_mode: CacheMode = lm_option("cache_mode")
+    cache_dir: str | None = lm_option("cache_dir")
+    progress: ProgressMode = Field("auto", description="progress display: auto, bar, plain or none")
+
+    @model_validator(mode="after")
+    def _resolve_budgets(self) -> OracleStudyConfig:
+        budgets = PRESET_BUDGETS[self.preset]  # resolved by RunConfigBase (auto -> fast or paper)
+        for field, key in (("agent_max_tokens", "agent_max_tokens"), ("wm_max_tokens", "max_tokens"),
+                           ("history_token_budget", "history_token_budget")):
+            if getattr(self, field) is None:
+                setattr(self, field, budgets[key])
+        return self
+
+    @field_validator("world_models")
+    @classmethod
+    def _known(cls, value: str) -> str:
+        names = [n.strip() for n in value.split(",") if n.strip()]
+        if not names:
+            raise ValueError("--world-models names no world model")
+        for name in names:
+            if name != "none":
+                method_of(name)  # KeyError listing the registered methods
+        if len(set(names)) != len(names):
+            raise ValueError(f"--world-models repeats a name: {value!r}")
+        return ",".join(names)
+
+    @model_validator(mode="after")
+    def _default_out(self) -> OracleStudyConfig:
+        if self.out is None:
+            self.out = f"runs/oracle-study/{self.env}-{self.agent}"
+        return self
+
+    @property
+    def world_model_list(self) -> list[str]:
+        return self.world_models.split(",")
+
+
+class OracleStepRecord(BaseModel):
+    """One step of one world model's cell (one JSON line of ``<world model>/steps.jsonl``)."""
+
+    index: int = Field(description="position in the file's step order")
+    trajectory_id: str
+    task_id: str = ""
+    step: int
+    task_type: str = ""
+    world_model: str
+    teacher_action: str
+    draft_action: str
+    final_action: str
+    draft_correct: bool = Field(description="a0 matches the teacher's action (canonical normalised form)")
+    final_correct: bool = Field(description="a1 matches the teacher's action (canonical normalised form)")
+    final_strict: bool = Field(description="a1 equals the teacher's action (whitespace and case only)")
+    prediction: str | None = Field(None, description="the foresight for a0 (None: no world model or none asked)")
+    confidence: float | None = None
+    visible: bool = False
+    exposed: bool = Field(False, description="the foresight was shown to the agent")
+    action_changed: bool = False
+    corrupted: bool | None = Field(None, description="noisy-oracle: this foresight was corrupted")
+    prediction_matches_teacher_reply: bool | None = Field(
+        None, description="when a0 = a_t: the foresight equals the file's o_{t+1} (for the oracle: a replay check)")
+    agent_usage: Usage = Field(default_factory=Usage)
+    wm_usage: Usage = Field(default_factory=Usage, description="predictions of this step (update: ``update``)")
+    update: UpdateReport | None = None
+    failed: bool = Field(False, description="the draft policy call failed (the step scores wrong)")
+    failure: str | None = None
+    wm_failures: list[str] = Field(default_factory=list)
+    latency_s: float = 0.0
+
+
+def resolve_data(data: str) -> str:
+    return resolve_shipped_set(data) or data
+
+
+def study_steps(trajectories: list[Trajectory], limit: int | None) -> list[tuple[Trajectory, TransitionStep]]:
+    """The steps of the study, in file order, the first ``limit``."""
+    steps = [(t, s) for t in trajectories for s in t.steps()]
+    return steps[:limit] if limit else steps
+
+
+def view_of(spec: EnvSpec, trajectory: Trajectory, step: TransitionStep) -> AgentView:
+    """The agent's state s_t: goal, first observation and the teacher's prefix as executed turns."""
+    nexts = [h.observation for h in step.history[1:]] + [step.observation] if step.history else []
+    turns = [Turn(action=h.action, observation=o) for h, o in zip(step.history, nexts, strict=True)]
+    return AgentView(env=spec.key, task_id=str(trajectory.extra.get("task_id", "")), task_type=step.task_type,
+                     goal=step.task, initial_observation=trajectory.initial_observation, turns=turns)
+
+
+def same_action(spec: EnvSpec, a: str, b: str) -> bool:
+    """Normalised exact match of two commands in the environment's canonical form."""
+    return normalize(spec.canonical_action(a)) == normalize(spec.canonical_action(b))
+
+
+def query_of(step: TransitionStep, action: str, trajectory_id: str) -> Query:
+    return Query(goal=step.task, observation=step.observation, action=action, task_type=step.task_type,
+                 history=[(h.observation, h.action) for h in step.history], trajectory_id=trajectory_id,
+                 step=step.step)
+
+
+def study_step(spec: EnvSpec, agent: Any, world_model: Any, name: str, index: int, trajectory: Trajectory,
+               step: TransitionStep, draft: AgentDecision) -> OracleStepRecord:
+    """Steps 2-5 of the protocol (module docstring) for one world model, given the shared draft."""
+    start = time.perf_counter()
+    task_id = str(trajectory.extra.get("task_id", ""))
+    # The oracles read the task from the query's trajectory id up to '#'; the others keep the record id,
+    # which is what RAWM-φ's library excludes from the current step on.
+    qid = f"{task_id}#{trajectory.id}" if isinstance(world_model, OracleWorldModel) else trajectory.id
+    fields: dict[str, Any] = {}
+    predictions: list[Foresight] = []
+    decisions = [draft]
+    final = draft
+    foresight: Foresight | None = None
+    if world_model is not None and not draft.failed and draft.action.lower() != CHECK_VALID_ACTIONS:
+        foresight = world_model(query_of(step, spec.canonical_action(draft.action), qid))
+        predictions.append(foresight)
+        fields.update(prediction=foresight.prediction, confidence=foresight.confidence, visible=foresight.visible,
+                      corrupted=foresight.extra.get("corrupted"))
+        if same_action(spec, draft.action, step.action) and not foresight.failed:
+            fields["prediction_matches_teacher_reply"] = normalize(foresight.prediction) == normalize(
+                step.next_observation)
+        if foresight.visible and not foresight.failed and foresight.prediction.strip():
+            view = view_of(spec, trajectory, step)
+            agent.begin(view)
+            revised = agent.revise(view, draft, foresight)
+            decisions.append(revised)
+            if revised.failed:
+                fields["failure"] = f"second policy call: {revised.failure}"
+            else:
+                final = revised
+            fields.update(exposed=True, action_changed=final.action != draft.action)
+    update = None
+    if world_model is not None and world_model.memory_names():  # memory evolves along the teacher's transitions
+        teacher_query = query_of(step, step.action, qid)
+        asked_teacher = foresight is not None and spec.canonical_action(draft.action) == step.action
+        teacher = foresight if asked_teacher else None
+        if teacher is None:
+            teacher = world_model(teacher_query)
+            predictions.append(teacher)
+        update = world_model.update(teacher_query, teacher, step.next_observation)
+    failures = [f.failure for f in predictions if f.failed and f.failure] + (update.failures if update else [])
+    return OracleStepRecord(
+        index=index, trajectory_id=trajectory.id, task_id=task_id, step=step.step, task_type=step.task_type,
+        world_model=name, teacher_action=step.action, draft_action=draft.action, final_action=final.action,
+        draft_correct=not draft.failed and same_action(spec, draft.action, step.action),
+        final_correct=not final.failed and same_action(spec, final.action, step.action),
+        final_strict=not final.failed and normalize(final.action) == normalize(step.action),
+        agent_usage=sum((d.usage for d in decisions), Usage()), wm_usage=sum((f.usage for f in predictions), Usage()),
+        update=update, failed=draft.failed, failure=fields.pop("failure", draft.failure), wm_failures=failures,
+        latency_s=time.perf_counter() - start + draft.usage.latency_s, **fields)
