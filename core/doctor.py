@@ -68,7 +68,7 @@ def check_alfworld() -> Check:
         return Check("alfworld", False, f"missing packages: {', '.join(missing)}")
     detail = ", ".join(f"{k} {v}" for k, v in versions.items())
     try:
-        from worldevolver.evals.envs.alfworld_data import resolve_games
+        from worldevolver.evals.envs.alfworld.data import resolve_games
 
         games = resolve_games()
         counts = {split: len(games.task_ids(split)) for split in ("valid_unseen", "valid_seen", "train")}

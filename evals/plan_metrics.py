@@ -34,6 +34,8 @@ from typing import Annotated, Any, Literal, Protocol
 import numpy as np
 from pydantic import BaseModel, Field, model_serializer
 
+from worldevolver.evals.summary import count_budget_hits, omit_unset
+
 
 def _get(row: Any, key: str, default: Any = None) -> Any:
     if isinstance(row, Mapping):
@@ -187,22 +189,33 @@ def cost_usd(steps: Iterable[Any]) -> float | None:
 
 
 def overhead(steps: Iterable[Any]) -> dict[str, float | None]:
-    """Cost per agent step.
+    """Cost per agent step, in the paper's terms and in this project's world-model-side ones (labelled).
 
-    WM invocations, WM-side, agent (``agent_usage.llm_calls``) and total LLM calls, retrieval ms per
-    retrieval, peak WM prompt tokens, seconds, and USD (the run's total and per step; see :func:`cost_usd`).
+    The paper's (its planning-overhead table, WorldEvolver w/o F_t): ``paper_wm_invocations_per_step``
+    counts prediction *and* memory-update calls (one per executed step with a world model);
+    ``paper_llm_calls_per_step`` every underlying LLM call (agent, predictions, factorizer, critic; the
+    same number as ``llm_calls_per_step``). World-model side: ``wm_invocations_per_step`` counts
+    predictions only, ``wm_update_calls_per_step`` the updates, ``wm_llm_calls_per_step`` the LLM calls
+    of both; then agent LLM calls, retrieval ms per retrieval, peak WM prompt tokens, seconds and USD
+    (the run's total and per step; see :func:`cost_usd`).
     """
     rows = list(steps)
     n = len(rows)
     retrieval_calls = sum(int(_get(s, "retrieval_calls", 0) or 0) for s in rows)
     usd = cost_usd(rows)
+    predictions = sum(int(_get(s, "wm_invocations", 0) or 0) for s in rows)
+    updates = sum(1 for s in rows if _get(s, "update") is not None)
+    all_calls = sum(int(_get(s, "llm_calls", 0) or 0) for s in rows)
     return {
         "agent_steps": float(n),
-        "wm_invocations_per_step": sum(int(_get(s, "wm_invocations", 0) or 0) for s in rows) / n if n else 0.0,
+        "paper_wm_invocations_per_step": (predictions + updates) / n if n else 0.0,
+        "paper_llm_calls_per_step": all_calls / n if n else 0.0,
+        "wm_update_calls_per_step": updates / n if n else 0.0,
+        "wm_invocations_per_step": predictions / n if n else 0.0,
         "wm_llm_calls_per_step": sum(int(_get(s, "wm_llm_calls", 0) or 0) for s in rows) / n if n else 0.0,
         "agent_llm_calls_per_step": sum(int(_get(_get(s, "agent_usage") or {}, "llm_calls", 0) or 0)
                                         for s in rows) / n if n else 0.0,
-        "llm_calls_per_step": sum(int(_get(s, "llm_calls", 0) or 0) for s in rows) / n if n else 0.0,
+        "llm_calls_per_step": all_calls / n if n else 0.0,
         "retrieval_ms_per_call": (sum(float(_get(s, "retrieval_ms", 0.0) or 0.0) for s in rows) / retrieval_calls
                                   if retrieval_calls else 0.0),
         "peak_wm_prompt_tokens": float(max((int(_get(s, "wm_peak_prompt_tokens", 0) or 0) for s in rows),
@@ -233,9 +246,12 @@ class TaskBreakdown(BaseModel):
 
 
 class PlanOverhead(BaseModel):
-    """Cost per agent step (see :func:`overhead`)."""
+    """Cost per agent step (see :func:`overhead`; the ``paper_`` fields are the paper's definitions)."""
 
     agent_steps: float
+    paper_wm_invocations_per_step: float | None = None
+    paper_llm_calls_per_step: float | None = None
+    wm_update_calls_per_step: float | None = None
     wm_invocations_per_step: float
     wm_llm_calls_per_step: float
     agent_llm_calls_per_step: float
@@ -248,11 +264,8 @@ class PlanOverhead(BaseModel):
 
     @model_serializer(mode="wrap")
     def _omit_unset_cost(self, handler: Any) -> dict[str, Any]:  # summaries written before cost was kept
-        data = handler(self)
-        for key in ("cost_usd", "cost_usd_per_step"):
-            if key not in self.model_fields_set:
-                data.pop(key, None)
-        return data
+        return omit_unset(self, handler(self), ("cost_usd", "cost_usd_per_step", "paper_wm_invocations_per_step",
+                                                "paper_llm_calls_per_step", "wm_update_calls_per_step"))
 
 
 class PlanSummary(BaseModel):
@@ -279,10 +292,16 @@ class PlanSummary(BaseModel):
     exposure_rate: float
     action_change_rate: float
     agent_failures: int
+    factorization_failures: int = Field(0, description="memory updates whose g failed (decided on normalised strings)")
+    budget_hits: dict[str, int] = Field(default_factory=dict, description="prompts (or replies) that hit each budget")
     overhead: PlanOverhead
     tau: float | None
     log_tau: float | None
     config: dict[str, Any]
+
+    @model_serializer(mode="wrap")
+    def _omit_unset_counts(self, handler: Any) -> dict[str, Any]:  # summaries written before these were counted
+        return omit_unset(self, handler(self), ("factorization_failures", "budget_hits"))
 
 
 class RunSettings(Protocol):
@@ -319,5 +338,7 @@ def summarize_plan(trials: Sequence[Any], steps: Sequence[Any], *, config: RunSe
         grounding=grounding(steps, strict_admissible=strict_admissible),
         exposure_rate=exposure_rate(steps), action_change_rate=action_change_rate(steps),
         agent_failures=sum(1 for s in steps if s.failed), overhead=overhead(steps),
+        factorization_failures=sum(1 for s in steps if s.update is not None and s.update.factorization_failed),
+        budget_hits=count_budget_hits(hit for s in steps for hit in _get(s, "budget_hits", []) or []),
         tau=tau, log_tau=math.log(tau) if tau else None, config=config.model_dump(),
     )

@@ -24,6 +24,8 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 import json_repair
 from pydantic import BaseModel
 
+from worldevolver.text import normalize
+
 
 class Triple(NamedTuple):
     """One factorized fact."""
@@ -159,10 +161,19 @@ class CallableFactorizer:
 
     def factorize(self, text: str) -> TripleSet:
         """Triples from the injected function (empty set on failure)."""
+        return self.factorize_checked(text) or frozenset()
+
+    def factorize_checked(self, text: str) -> TripleSet | None:
+        """Triples from the injected function; None when it failed or found nothing in non-blank text.
+
+        An LLM g that answers ``[]`` for a real observation has not factorized it: "both sets
+        empty" would read as ``ẑ = z``, so the caller treats None as unknown (see :func:`compare_factorized`).
+        """
         try:
-            return self._cached(text)
+            triples = self._cached(text)
         except _FactorizerFailed:  # raised through the cache so that failures are not cached
-            return frozenset()
+            return None
+        return None if not triples and text.strip() else triples
 
     def _call(self, text: str) -> TripleSet:
         self.stats.calls += 1
@@ -191,6 +202,32 @@ class CallableFactorizer:
         if from_text and not all(isinstance(row, list) for row in output):
             raise ValueError("factorizer reply is not a JSON array of arrays")
         return list(output)
+
+
+class Comparison(NamedTuple):
+    """Whether a prediction matched its observation, and whether g could say (``unknown``: it could not)."""
+
+    matched: bool
+    unknown: bool
+
+
+def compare_factorized(factorizer: Factorizer, prediction: str, observed: str) -> Comparison:
+    """``ẑ = z`` for ``ẑ = g(prediction)``, ``z = g(observed)``; a failed g falls back to the strings.
+
+    A factorizer that can fail (it has ``factorize_checked``, e.g. :class:`CallableFactorizer`) and
+    fails on either side, or finds nothing in non-blank text, leaves the match *unknown*: the
+    prediction and the observation are then compared as normalised strings (exact match's normal
+    form: ``Prediction:`` stripped, whitespace collapsed, lowercase; the authors' code falls back to
+    a string comparison the same way), never
+    counted as a match of two empty triple sets. Deterministic parsers cannot fail.
+    """
+    checked = getattr(factorizer, "factorize_checked", None)
+    if checked is None:
+        return Comparison(factorizer.factorize(prediction) == factorizer.factorize(observed), False)
+    predicted, real = checked(prediction), checked(observed)
+    if predicted is None or real is None:
+        return Comparison(normalize(prediction) == normalize(observed), True)
+    return Comparison(predicted == real, False)
 
 
 def triple_jaccard(a: TripleSet, b: TripleSet) -> float:

@@ -33,6 +33,11 @@ def default_key(state: str, action: str) -> str:
     return f"State: {state}\nAction: {action}"
 
 
+def next_state_key(state: str, action: str, next_state: str) -> str:
+    """Key text of a library record under the authors' (state, action, next state) key."""
+    return f"{default_key(state, action)}\nObservation: {next_state}"
+
+
 def exclude_from_step(trajectory_id: str, step: int) -> Callable[[int, Transition], bool]:
     """Exclusion hook: records of ``trajectory_id`` at ``step`` or later."""
 
@@ -55,14 +60,18 @@ class RAWMLibrary:
         embedder: Embeds key texts (rows must be L2-normalised).
         key_fn: ``(state, action) -> text`` used for records and queries alike.
         batch_size: Texts per embedding call when building.
+        include_next: embed records by (state, action, next state) (:func:`next_state_key`, the
+            authors' code); queries stay (state, action).
     """
 
     def __init__(self, transitions: Sequence[Transition], embedder: Embedder,
-                 key_fn: Callable[[str, str], str] = default_key, batch_size: int = 256) -> None:
+                 key_fn: Callable[[str, str], str] = default_key, batch_size: int = 256,
+                 include_next: bool = False) -> None:
         self.transitions = list(transitions)
         self.embedder = embedder
         self.key_fn = key_fn
-        keys = [key_fn(t.observation, t.action) for t in self.transitions]
+        keys = [next_state_key(t.observation, t.action, t.next_observation) if include_next
+                else key_fn(t.observation, t.action) for t in self.transitions]
         chunks = [embedder.embed(keys[s : s + batch_size]) for s in range(0, len(keys), batch_size)]
         self.matrix = np.vstack(chunks).astype(np.float32) if chunks else np.zeros((0, 0), np.float32)
 

@@ -16,13 +16,12 @@ prompt gets ``+1/|shown|`` when the factorized prediction equals the factorized
 observation (``ẑ = z``) and ``-1/|shown|`` otherwise; rules not shown are untouched.
 
 Rendering keeps rules with ``e > 0`` ranked by evidence (desc), then recency
-(``updated_step`` desc: the last step a rule was emitted or credited), then key, and adds
-rule lines while they fit the token budget.
+(``updated_step`` desc: the last step a rule was emitted or credited), then key, and adds the
+rule lines that fit the token budget: one that does not fit is skipped and the next tried (the
+authors' code; ``overflow="stop"`` ends the list there instead, as this project did before).
 
-Per step the world model renders the rules into its prompt with
-:meth:`SemanticMemory.render` (keeping the shown keys) and, once the real observation
-arrives, credits the shown rules with :meth:`SemanticMemory.credit` and, when
-``g(ô) ≠ g(o)``, queues the case with :meth:`SemanticMemory.add_mismatch`.
+Per step: :meth:`~SemanticMemory.render` (keeping the shown keys), then, with the real
+observation, :meth:`~SemanticMemory.credit` and, when ``g(ô) ≠ g(o)``, :meth:`~SemanticMemory.add_mismatch`.
 
 Critic failures (an exception, or a non-empty reply none of whose proposals has a valid
 key and a non-empty text) leave the rules unchanged, consume the batch and are counted.
@@ -103,6 +102,7 @@ class RenderedRules(BaseModel):
 
     text: str
     keys: list[str]
+    skipped: int = Field(0, description="visible rules left out by the token budget")
 
 
 def normalize_key(raw: object) -> str:
@@ -164,14 +164,8 @@ class SemanticMemory:
         count_tokens: Token counter; defaults to :func:`approx_tokens`.
     """
 
-    def __init__(
-        self,
-        critic: Critic | None = None,
-        env: str = "",
-        k_ms: int = 1,
-        token_budget: int | None = None,
-        count_tokens: Callable[[str], int] = approx_tokens,
-    ) -> None:
+    def __init__(self, critic: Critic | None = None, env: str = "", k_ms: int = 1, token_budget: int | None = None,
+                 count_tokens: Callable[[str], int] = approx_tokens) -> None:
         if k_ms < 1:
             raise ValueError("k_ms must be >= 1")
         self.critic = critic
@@ -291,32 +285,37 @@ class SemanticMemory:
         visible = [r for r in self._rules.values() if r.visible]
         return sorted(visible, key=lambda r: (-r.evidence, -r.updated_step, r.key))
 
-    def render(self, token_budget: int | None = None) -> RenderedRules:
-        """Render the ``## Frame Axioms and Persistence Rules`` block.
+    def render(self, token_budget: int | None = None, overflow: str = "skip") -> RenderedRules:
+        """Render the ``## Frame Axioms and Persistence Rules`` block (``text=''`` when nothing is shown).
 
-        Rule lines are added in rank order until the next one would exceed the budget
-        (header included). Returns ``text=''`` and no keys when nothing is shown.
+        Rule lines are added in rank order while they fit the budget (header included); a line that
+        does not fit is skipped (``overflow="stop"``: it ends the list). ``skipped`` counts those left out.
         """
         budget = self.token_budget if token_budget is None else token_budget
         used = self.count_tokens(RULES_HEADER)
         lines: list[str] = []
         keys: list[str] = []
-        for rule in self.ranked():
+        ranked = self.ranked()
+        for index, rule in enumerate(ranked):
             line = f"Rule {len(keys) + 1}: {rule.text} (evidence {rule.evidence:.2f})"
             cost = self.count_tokens(line)
             if budget is not None and used + cost > budget:
-                break
+                if overflow == "stop":
+                    return self._block(lines, keys, len(ranked) - index)
+                continue
             used += cost
             lines.append(line)
             keys.append(rule.key)
-        if not lines:
-            return RenderedRules(text="", keys=[])
-        return RenderedRules(text="\n".join([RULES_HEADER, *lines]), keys=keys)
+        return self._block(lines, keys, len(ranked) - len(keys))
+
+    @staticmethod
+    def _block(lines: list[str], keys: list[str], skipped: int) -> RenderedRules:
+        text = "\n".join([RULES_HEADER, *lines]) if lines else ""
+        return RenderedRules(text=text, keys=keys, skipped=skipped)
 
     def clear(self) -> None:
         """Drop all rules, pending mismatches and counters."""
-        config = (self.critic, self.env, self.k_ms, self.token_budget, self.count_tokens)
-        self.__init__(*config)  # type: ignore[misc]
+        self.__init__(self.critic, self.env, self.k_ms, self.token_budget, self.count_tokens)  # type: ignore[misc]
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write rules, pending batch and counters to indented JSON, atomically."""

@@ -11,10 +11,14 @@ grounding fields (``rules``: the ``## Frame Axioms and Persistence Rules`` block
 signature out stable-first for base models (a named, measured alternative).
 
 The output is "a single paragraph starting with ``Prediction:``"; the adapters
-strip that label before the text is scored.
+strip that label before the text is scored. The "Output format" line is shown on every
+prediction template but ITP-I's, whose figure has none (``output_format_line = False``;
+``itp-i-format`` keeps the line, as this project's earlier ITP-I prompt did).
 """
 
 from __future__ import annotations
+
+from typing import ClassVar
 
 import dspy
 
@@ -125,12 +129,20 @@ class RawmWorldModel(dspy.Signature):
 class ItpWorldModel(dspy.Signature):
     """You are a world model for the {env_name} environment. Given an action/observation history, imagine the next few steps, describing likely observations and key objects."""  # noqa: E501
 
+    output_format_line: ClassVar[bool] = False  # the paper's ITP-I figure has no "Output format" line
+
     env_name: str = _env_name()
     task_goal: str = _goal("Goal:")
     history: str = _history()
     observation: str = _observation("Current state:")
     action: str = _action("Action:")
     next_observation: str = _prediction()
+
+
+class ItpWorldModelFormatted(ItpWorldModel):
+    """You are a world model for the {env_name} environment. Given an action/observation history, imagine the next few steps, describing likely observations and key objects."""  # noqa: E501
+
+    output_format_line: ClassVar[bool] = True  # this project's earlier ITP-I prompt (method itp-i-format)
 
 
 class ItpForesight(dspy.Signature):

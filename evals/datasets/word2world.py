@@ -8,6 +8,13 @@ turn is an action, each assistant turn the real next observation. Extra record k
 (this project writes ``"env"``, ``"task"``, ``"task_type"``) are kept verbatim, so a
 load/write round trip is lossless. The privileged section never reaches a
 :class:`TransitionStep`.
+
+The task goal. Real Word2World files carry no ``"task"`` key: the goal is inside the first
+observation, as the simulators print it (:func:`goal_from_observation`): ALFWorld's
+``Your task is to: <goal>`` (the goal is the text after the marker, as ALFWorld's own
+``goal`` is), ScienceWorld's and TextWorld's ``Your task is to <...>`` (the goal is that whole
+sentence, as ScienceWorld's task description is). A ``"task"`` key, when present and non-empty,
+wins; every :class:`TransitionStep` carries the goal in ``task`` (also as ``goal``).
 """
 
 from __future__ import annotations
@@ -21,6 +28,35 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 USER_HEADER = "# User Environment Information (Displayed to User)"
 PRIVILEGED_HEADER = "# Environment Information (Only visible to Assistant)"
+GOAL_MARKERS: dict[str, tuple[str, bool]] = {
+    # environment -> (the marker its first observation prints, whether the goal keeps the marker)
+    "alfworld": ("Your task is to: ", False),
+    "scienceworld": ("Your task is to ", True),
+    "textworld": ("Your task is to ", True),
+}
+
+
+def goal_from_observation(observation: str, env: str = "") -> str:
+    """The task goal written in a first observation ("" when it holds none).
+
+    Args:
+        observation: the observation before the first action.
+        env: the environment's name; unknown or empty: ALFWorld's form ``Your task is to: `` is tried
+            first, then the plain ``Your task is to `` sentence.
+
+    The goal runs from the marker to the end of its line (ALFWorld: the text after ``: ``; the
+    other environments: the whole ``Your task is to …`` sentence, marker included).
+    """
+    forms = [GOAL_MARKERS[env]] if env in GOAL_MARKERS else [GOAL_MARKERS["alfworld"], GOAL_MARKERS["scienceworld"]]
+    for marker, keep in forms:
+        start = observation.rfind(marker)
+        if start < 0:
+            continue
+        line = observation[start:].split("\n", 1)[0]
+        goal = (line if keep else line[len(marker):]).strip()
+        if goal and goal != marker.strip():
+            return goal
+    return ""
 
 
 class Word2WorldError(ValueError):
@@ -53,12 +89,17 @@ class TransitionStep(BaseModel):
     trajectory_id: str
     step: int
     env: str
-    task: str
+    task: str = Field(description="the task goal: the record's \"task\" key, else parsed from the first observation")
     task_type: str
     observation: str = Field(description="o_t, what the agent saw before acting")
     history: list[Turn] = Field(description="(o_i, a_i) for i < t")
     action: str
     next_observation: str = Field(description="the simulator's real reply o_{t+1}")
+
+    @property
+    def goal(self) -> str:
+        """The task goal (``task``)."""
+        return self.task
 
 
 def split_system(content: str) -> tuple[str | None, str]:
@@ -141,15 +182,27 @@ class Trajectory(BaseModel):
     def __len__(self) -> int:
         return (len(self.messages) - 1) // 2
 
-    def steps(self) -> Iterator[TransitionStep]:
-        """Typed transitions; the privileged section is never included."""
+    def goal(self, env: str = "") -> str:
+        """The task goal: the ``"task"`` key, else the one written in the first observation (env: the file's)."""
+        task = str(self.extra.get("task") or "")
+        if task.strip():
+            return task
+        return goal_from_observation(self.initial_observation, env or str(self.extra.get("env") or ""))
+
+    def steps(self, env: str = "") -> Iterator[TransitionStep]:
+        """Typed transitions; the privileged section is never included.
+
+        Args:
+            env: the environment the file comes from (for the goal's form when the record names none).
+        """
         obs, acts = self.observations, self.actions
-        env, task, task_type = (str(self.extra.get(k, "")) for k in ("env", "task", "task_type"))
+        env_key, task_type = str(self.extra.get("env", "")), str(self.extra.get("task_type", ""))
+        task = self.goal(env)
         for t, action in enumerate(acts):
             yield TransitionStep(
                 trajectory_id=self.id,
                 step=t,
-                env=env,
+                env=env_key,
                 task=task,
                 task_type=task_type,
                 observation=obs[t],
@@ -175,10 +228,10 @@ class LoadResult(BaseModel):
     trajectories: list[Trajectory]
     skipped: list[tuple[int, str]] = Field(default_factory=list)
 
-    def steps(self) -> Iterator[TransitionStep]:
-        """Every transition of every trajectory."""
+    def steps(self, env: str = "") -> Iterator[TransitionStep]:
+        """Every transition of every trajectory (``env``: see :meth:`Trajectory.steps`)."""
         for trajectory in self.trajectories:
-            yield from trajectory.steps()
+            yield from trajectory.steps(env)
 
     @property
     def n_steps(self) -> int:
