@@ -14,6 +14,18 @@
   and the continuation up to the first blank line is the prediction. Other
   signatures fall back to the paper layout.
 
+Demos (``predictor.demos``, set by ``dspy.LabeledFewShot``, ``BootstrapFewShot``, MIPROv2, …)
+are rendered as each layout's own cards, before the query, and only when there are any (no
+demos: the prompt is byte-identical to the uncompiled one). Paper layout: a
+``## Example transitions`` block of the paper's retrieval cards (``Transition i:`` /
+``State`` / ``Action`` / ``Observation``) at the top of the system message (static text
+first, for prefix reuse); completion layout: ``Current state / Action / Next state`` cards
+right after the instruction line. Other signatures (factorizer, critic) get their demos as
+user/assistant turns in the signature's own format. A demo lacking the observation, the action
+or the next observation is skipped. An instruction rewritten by an optimizer (MIPROv2, GEPA)
+replaces the completion layout's fixed instruction line; the paper layout always shows the
+signature's instruction.
+
 DSPy's own ``ChatAdapter``/``JSONAdapter`` remain available for instruct backends.
 """
 
@@ -32,6 +44,7 @@ GROUNDING_FIELDS = ("rules", "retrieved")
 CONTEXT_FIELDS = ("env_name", "env")
 PARAGRAPH_STOPS = ["\n\n"]
 COMPLETION_STOPS = ["\n\n", "\nCurrent state:", "\nAction:"]
+DEMOS_HEADER = "## Example transitions"
 COMPLETION_INSTRUCTION = (
     "You are a world model for the {env_name} environment. Each block shows a state, an action and the next "
     "state the environment printed."
@@ -55,6 +68,59 @@ def _prefix(signature: type[dspy.Signature], name: str) -> str:
 
 def _is_world_model(signature: type[dspy.Signature]) -> bool:
     return "next_observation" in signature.output_fields or "foresight" in signature.output_fields
+
+
+def demo_cards(demos: list[dict[str, Any]]) -> list[tuple[str, str, str]]:
+    """``(state, action, next observation)`` of every complete world-model demo, in demo order."""
+    cards = []
+    for demo in demos or []:
+        state, action = demo.get("observation"), demo.get("action")
+        outcome = demo.get("next_observation")
+        if all(isinstance(v, str) and v.strip() for v in (state, action, outcome)):
+            cards.append((str(state).strip(), str(action).strip(), strip_prediction_prefix(str(outcome).strip())))
+    return cards
+
+
+def render_demo_block(demos: list[dict[str, Any]], layout: str) -> str:
+    """The demos as one block of the layout's cards (``""`` when none is complete)."""
+    cards = demo_cards(demos)
+    if not cards:
+        return ""
+    if layout == "completion":
+        return "\n\n".join(f"Current state: {s}\nAction: {a}\nNext state: {o}" for s, a, o in cards)
+    from worldevolver.memory.episodic import render_cards
+
+    return render_cards(cards, header=DEMOS_HEADER)
+
+
+def _shipped_instructions() -> set[str]:
+    from worldevolver.signatures.world_model import WORLD_MODEL_SIGNATURES
+
+    return {s.instructions for s in WORLD_MODEL_SIGNATURES.values()}
+
+
+def compiled_instruction(signature: type[dspy.Signature], inputs: dict[str, Any]) -> str | None:
+    """The signature's instruction when an optimizer rewrote it (None for a shipped instruction)."""
+    if signature.instructions in _shipped_instructions():
+        return None
+    return fill_instruction(signature, inputs)
+
+
+def _demo_turns(signature: type[dspy.Signature], demos: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Demos of a non-world-model signature as user/assistant turns (complete demos only)."""
+    turns: list[dict[str, Any]] = []
+    outputs = list(signature.output_fields)
+    for demo in demos or []:
+        if any(demo.get(name) is None for name in (*signature.input_fields, *outputs)):
+            continue
+        user = _labelled_inputs(signature, demo, skip=CONTEXT_FIELDS)
+        if len(outputs) == 1:
+            value = demo[outputs[0]]
+            reply = value if isinstance(value, str) else json.dumps(value)
+        else:
+            reply = "\n".join(f"{_prefix(signature, name)} {demo[name]}" for name in outputs)
+        turns += [{"role": "user", "content": user}, {"role": "assistant", "content": reply}]
+    return turns
 
 
 def _labelled_inputs(signature: type[dspy.Signature], inputs: dict[str, Any], skip: tuple[str, ...]) -> str:
@@ -99,7 +165,7 @@ def parse_foresight(text: str, k_max: int = 5) -> dict[str, Any]:
     match = _FORESIGHT_RE.search(text)
     if match is None:
         raise ValueError("ITP-I reply has no <Foresight> tag")
-    k_match = _K_RE.search(text[: match.start()] or text)
+    k_match = _K_RE.search(text[: match.start()])  # never a number inside the foresight itself
     k = int(next(g for g in k_match.groups() if g)) if k_match else 1
     return {"horizon": max(0, min(k_max, k)), "foresight": match.group(1).strip()}
 
@@ -131,9 +197,11 @@ class PaperTemplateAdapter(dspy.Adapter):
 
     @staticmethod
     def _call_kwargs(signature, lm_kwargs: dict[str, Any]) -> dict[str, Any]:
-        """World-model replies are "a single paragraph": stop at the first blank line."""
+        """World-model replies are "a single paragraph": stop at the first blank line (``stop=None``: no stop)."""
         if "next_observation" not in signature.output_fields:
             return lm_kwargs
+        if "stop" in lm_kwargs and lm_kwargs["stop"] is None:  # the caller turned the paragraph stop off
+            return {k: v for k, v in lm_kwargs.items() if k != "stop"}
         return {**lm_kwargs, "stop": list(lm_kwargs.get("stop") or PARAGRAPH_STOPS)}
 
     def format(self, signature: type[dspy.Signature], demos: list[dict[str, Any]],
@@ -145,21 +213,25 @@ class PaperTemplateAdapter(dspy.Adapter):
 
             blocks = [str(inputs[name]).strip() for name in GROUNDING_FIELDS
                       if name in signature.input_fields and str(inputs.get(name) or "").strip()]
-            tail = [] if "foresight" in outputs else [OUTPUT_FORMAT]
-            system = "\n\n".join([*blocks, instruction, *tail])
+            shown_format = "foresight" not in outputs and getattr(signature, "output_format_line", True) is not False
+            tail = [OUTPUT_FORMAT] if shown_format else []
+            shown = render_demo_block(demos, "paper")
+            system = "\n\n".join([*([shown] if shown else []), *blocks, instruction, *tail])
             user = _labelled_inputs(signature, inputs, skip=(*GROUNDING_FIELDS, *CONTEXT_FIELDS))
             return [{"role": "system", "content": system}, {"role": "user", "content": user}]
+        turns = _demo_turns(signature, demos)
         if "triples" in outputs:
             system, _, task = instruction.partition("\n\n")
             body = _labelled_inputs(signature, inputs, skip=())
             desc = outputs["triples"].json_schema_extra.get("desc", "")
-            return [{"role": "system", "content": system}, {"role": "user", "content": f"{task}\n\n{body}\n\n{desc}"}]
+            return [{"role": "system", "content": system}, *turns,
+                    {"role": "user", "content": f"{task}\n\n{body}\n\n{desc}"}]
         if "rules" in outputs and "mismatches" in signature.input_fields:
             head = f"Environment: {inputs.get('env', '')}\n\n{_prefix(signature, 'mismatches')}"
             user = f"{head}\n\n{inputs['mismatches']}"
-            return [{"role": "system", "content": instruction}, {"role": "user", "content": user}]
+            return [{"role": "system", "content": instruction}, *turns, {"role": "user", "content": user}]
         user = _labelled_inputs(signature, inputs, skip=CONTEXT_FIELDS)
-        return [{"role": "system", "content": instruction}, {"role": "user", "content": user}]
+        return [{"role": "system", "content": instruction}, *turns, {"role": "user", "content": user}]
 
     def parse(self, signature: type[dspy.Signature], completion: str) -> dict[str, Any]:
         outputs = signature.output_fields
@@ -193,7 +265,9 @@ class CompletionAdapter(PaperTemplateAdapter):
                inputs: dict[str, Any]) -> list[dict[str, Any]]:
         if "next_observation" not in signature.output_fields:
             return super().format(signature, demos, inputs)
-        return [{"role": "user", "content": render_completion_prompt(inputs)}]
+        prompt = render_completion_prompt(inputs, demos=render_demo_block(demos, "completion"),
+                                          instruction=compiled_instruction(signature, inputs))
+        return [{"role": "user", "content": prompt}]
 
     @staticmethod
     def _call_kwargs(signature, lm_kwargs: dict[str, Any]) -> dict[str, Any]:
@@ -203,12 +277,23 @@ class CompletionAdapter(PaperTemplateAdapter):
         return {**lm_kwargs, "extra_body": extra, "stop": list(lm_kwargs.get("stop") or COMPLETION_STOPS)}
 
 
-def render_completion_prompt(inputs: dict[str, Any]) -> str:
-    """The stable-first completion prompt of a next-observation query."""
+def render_completion_prompt(inputs: dict[str, Any], demos: str = "", instruction: str | None = None) -> str:
+    """The stable-first completion prompt of a next-observation query.
+
+    Args:
+        inputs: the signature inputs.
+        demos: the rendered demo cards (:func:`render_demo_block`), placed right after the
+            instruction line and before the task goal; empty: none.
+        instruction: an optimizer's instruction replacing the fixed first line (None: the fixed one).
+    """
     env_name = inputs.get("env_name") or "text"
-    parts = [COMPLETION_INSTRUCTION.format(env_name=env_name)]
+    parts = [instruction.strip() if instruction else COMPLETION_INSTRUCTION.format(env_name=env_name)]
     goal = str(inputs.get("task_goal") or "").strip()
-    if goal:
+    if demos:
+        parts.append(demos)
+        if goal:
+            parts.append(f"Task goal: {goal}")
+    elif goal:
         parts[0] += f"\nTask goal: {goal}"
     for name in GROUNDING_FIELDS:
         block = str(inputs.get(name) or "").strip()
@@ -233,3 +318,31 @@ def get_adapter(layout: str) -> dspy.Adapter:
     if layout not in ADAPTERS:
         raise ValueError(f"unknown prompt layout {layout!r}; choose one of paper, completion, chat, json")
     return ADAPTERS[layout]()
+
+
+class LenientChatAdapter(dspy.ChatAdapter):
+    """DSPy's chat adapter for a base model in an optimizer's own prompts (MIPROv2's proposer).
+
+    A reply that lacks the ``[[ ## field ## ]]`` markers (or JSON) is not an error: the fields it
+    does carry are kept, and the last missing output field gets the whole reply (a base model's
+    continuation is its answer); other missing fields are empty.
+    """
+
+    def __init__(self) -> None:
+        super().__init__(use_json_adapter_fallback=False)
+
+    def parse(self, signature: type[dspy.Signature], completion: str) -> dict[str, Any]:
+        try:
+            return super().parse(signature, completion)
+        except AdapterParseError:
+            pass
+        values: dict[str, Any] = {}
+        for name, value in re.findall(r"\[\[ ## (\w+) ## \]\]\s*(.*?)(?=\[\[ ## |\Z)", completion, re.DOTALL):
+            if name in signature.output_fields:
+                values[name] = value.strip()
+        missing = [name for name in signature.output_fields if name not in values]
+        for name in missing:
+            values[name] = ""
+        if missing:
+            values[missing[-1]] = re.sub(r"\[\[ ## \w+ ## \]\]", "", completion).strip()
+        return values

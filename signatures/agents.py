@@ -173,6 +173,17 @@ def _rationale_field(signature: type[dspy.Signature]) -> str:
     return next(name for name in signature.output_fields if name != "action")
 
 
+def with_demos(inputs: dict[str, Any], demos: list[dict[str, Any]]) -> dict[str, Any]:
+    """``inputs`` with compiled demos (goal, trajectory, action) appended to the examples, in their format."""
+    shown = [f"Your task is to: {d['goal']}\n{d['trajectory']}\nAction: {d['action']}" for d in demos or []
+             if all(str(d.get(k) or "").strip() for k in ("goal", "trajectory", "action"))]
+    if not shown:
+        return inputs
+    examples = "\n\n".join([*([str(inputs["examples"]).strip()] if str(inputs.get("examples") or "").strip()
+                                else []), *shown])
+    return {**inputs, "examples": examples}
+
+
 def _labelled(signature: type[dspy.Signature], inputs: dict[str, Any]) -> str:
     parts = []
     for name, field in signature.input_fields.items():
@@ -190,7 +201,7 @@ class AgentPaperAdapter(dspy.Adapter):
     def format(self, signature: type[dspy.Signature], demos: list[dict[str, Any]],
                inputs: dict[str, Any]) -> list[dict[str, Any]]:
         return [{"role": "system", "content": signature.instructions},
-                {"role": "user", "content": _labelled(signature, inputs)}]
+                {"role": "user", "content": _labelled(signature, with_demos(inputs, demos))}]
 
     def parse(self, signature: type[dspy.Signature], completion: str) -> dict[str, Any]:
         """Never raises: an unusable reply gives an empty action (the agent records the failure)."""
@@ -215,7 +226,7 @@ class AgentCompletionAdapter(AgentPaperAdapter):
 
     def format(self, signature: type[dspy.Signature], demos: list[dict[str, Any]],
                inputs: dict[str, Any]) -> list[dict[str, Any]]:
-        body = _labelled(signature, inputs)
+        body = _labelled(signature, with_demos(inputs, demos))
         return [{"role": "user", "content": f"{signature.instructions}\n\n{body}\nAction:"}]
 
     def parse(self, signature: type[dspy.Signature], completion: str) -> dict[str, Any]:

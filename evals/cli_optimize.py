@@ -1,0 +1,23 @@
+"""``worldevolver optimize``: compile a world model or an agent with a DSPy optimizer (options from
+:class:`~worldevolver.evals.optimize.OptimizeConfig`); ``predict --program`` / ``plan --program`` load the result."""
+
+from __future__ import annotations
+
+import argparse
+
+from worldevolver.evals.optimize import OptimizeConfig, compile_program, report_json
+from worldevolver.options import add_model_options, model_from_args
+
+
+def _cmd_optimize(args: argparse.Namespace) -> int:
+    config = model_from_args(OptimizeConfig, args)
+    print(report_json(compile_program(config)))
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``optimize`` to the main CLI."""
+    parser = subparsers.add_parser("optimize", help="compile a world model or agent with a DSPy optimizer "
+                                                     "(labeled, bootstrap-rs, mipro, gepa) into a JSON state")
+    add_model_options(parser, OptimizeConfig)
+    parser.set_defaults(func=_cmd_optimize)
