@@ -19,6 +19,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="output Word2World JSON file")
     parser.add_argument("--off-plan-rate", type=float, default=0.15)
     parser.add_argument("--max-steps", type=int, default=None, help="truncate each trajectory")
+    parser.add_argument("--task-types", default=None,
+                        help="comma-separated task types to draw from (scienceworld: boil,melt,freeze,...)")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
@@ -34,6 +36,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         off_plan_rate=args.off_plan_rate,
         max_steps=args.max_steps,
+        task_types=tuple(args.task_types.split(",")) if args.task_types else None,
     )
     t0 = time.perf_counter()
     trajectories = build_transitions(config, progress=not args.no_progress)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -44,6 +44,10 @@ class LMConfig(BaseModel):
             attempts. Not part of the record/replay key.
         num_retries: retries of a transient failure (timeout, 429, 5xx, reset) or a refused
             connection, with exponential backoff (see :mod:`worldevolver.lm.backbone`).
+        decoder: the embedded model's decoder: ``plain`` (llama.cpp's loop) or ``lookup``
+            (prompt-lookup decoding, :mod:`worldevolver.lm.lookup_decoding`; greedy calls without a
+            grammar only, the same text). ``local/`` models only; sent (and part of the replay key)
+            only when not ``plain``, so plain requests keep their keys.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -57,6 +61,7 @@ class LMConfig(BaseModel):
     max_tokens: int = 256
     timeout: float | None = DEFAULT_TIMEOUT_S
     num_retries: int = 2
+    decoder: Literal["plain", "lookup"] = "plain"
 
     @property
     def is_local(self) -> bool:
@@ -109,6 +114,10 @@ def make_lm(model: str | LMConfig = DEFAULT_MODEL, **overrides: Any):
         kwargs["api_key"] = config.api_key
     if config.timeout is not None and not config.is_local:
         kwargs["timeout"] = config.timeout
+    if config.decoder != "plain":
+        if not config.is_local:
+            raise ValueError(f"decoder {config.decoder!r} applies to {PROVIDER}/ models only, not {config.model!r}")
+        kwargs["decoder"] = config.decoder
     lm = BackboneLM(config.model, engine="litellm", cache=True, num_retries=config.num_retries, **kwargs)
     lm.worldevolver_config = config
     return lm

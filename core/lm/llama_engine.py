@@ -11,7 +11,18 @@ cheaper. The model is loaded with llama.cpp's extra buffer types off where
 
 Environment settings: ``WORLDEVOLVER_LOCAL_THREADS`` (default 1: one thread is
 faster than two when the other core is busy), ``WORLDEVOLVER_LOCAL_N_CTX``
-(default 8192), ``WORLDEVOLVER_LLAMA_VERBOSE=1`` (keep llama.cpp's log lines).
+(default 8192), ``WORLDEVOLVER_LOCAL_DECODER`` (``plain``, the default, or ``lookup``: prompt-lookup
+decoding, :mod:`worldevolver.lm.lookup_decoding`; the LM option ``decoder`` overrides it per call),
+``WORLDEVOLVER_LOCAL_FLASH_ATTN`` (default 0: llama.cpp's flash attention off, as the engine always ran;
+1: on), ``WORLDEVOLVER_LLAMA_VERBOSE=1`` (keep llama.cpp's log lines).
+
+Prompt-lookup decoding needs flash attention: without it llama.cpp's CPU attention is not
+batch-invariant (the logits of a token differ by up to 0.5 whether it is evaluated alone or in
+a batch of two, measured on gemma-3-270m), so drafts verified in a batch would flip greedy
+choices; with flash attention the rows of a batch of up to 7 tokens equal single-token
+evaluation bit for bit (from 8 tokens on, another matrix kernel moves logits by up to 1.0), hence
+at most :data:`~worldevolver.lm.lookup_decoding.EXACT_DRAFT_TOKENS` = 6 draft tokens per batch. A
+``lookup`` call on a context without flash attention therefore decodes plainly.
 """
 
 from __future__ import annotations
@@ -22,6 +33,7 @@ import math
 import os
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,6 +41,14 @@ from typing import Any
 import numpy as np
 
 from worldevolver.lm.hardware import model_params_without_extra_bufts, use_extra_buffer_types
+from worldevolver.lm.lookup_decoding import (
+    DECODERS,
+    EXACT_DRAFT_TOKENS,
+    LlamaContext,
+    LookupStats,
+    lookup_greedy_tokens,
+    prefill,
+)
 
 PROVIDER = "local"
 
@@ -77,6 +97,8 @@ class Generation:
     cached_prompt_tokens: int
     finish_reason: str
     seconds: float
+    drafted_tokens: int = 0
+    accepted_tokens: int = 0
 
 
 def _schema_from_response_format(response_format: Any) -> str | None:
@@ -98,7 +120,8 @@ def _schema_from_response_format(response_format: Any) -> str | None:
 class LocalEngine:
     """A lazily loaded llama.cpp model with a lock (llama.cpp contexts are not thread-safe)."""
 
-    def __init__(self, name: str, n_ctx: int | None = None, n_threads: int | None = None, seed: int = 42):
+    def __init__(self, name: str, n_ctx: int | None = None, n_threads: int | None = None, seed: int = 42,
+                 decoder: str | None = None, n_draft: int = EXACT_DRAFT_TOKENS, flash_attn: bool | None = None):
         if name not in LOCAL_MODELS:
             known = ", ".join(f"{PROVIDER}/{k}" for k in sorted(LOCAL_MODELS))
             raise LocalModelError(f"unknown local model {PROVIDER}/{name}; known: {known}")
@@ -109,6 +132,14 @@ class LocalEngine:
         self._llm = None
         self._lock = threading.Lock()
         self._grammars: dict[str, Any] = {}
+        self.decoder = decoder or os.environ.get("WORLDEVOLVER_LOCAL_DECODER", "plain")
+        if self.decoder not in DECODERS:
+            raise LocalModelError(f"unknown decoder {self.decoder!r}; choose one of {', '.join(DECODERS)}")
+        self.n_draft = n_draft
+        self.flash_attn = _env_flag("WORLDEVOLVER_LOCAL_FLASH_ATTN") if flash_attn is None else flash_attn
+        self.lookup_stats = LookupStats()
+        self.prompt_tokens_seen = 0
+        self.prompt_tokens_reused = 0
 
     @property
     def llm(self):
@@ -133,6 +164,7 @@ class LocalEngine:
                 n_threads_batch=self.n_threads,
                 seed=self.seed,
                 logits_all=False,
+                flash_attn=self.flash_attn,
                 verbose=False,
             )
 
@@ -150,10 +182,17 @@ class LocalEngine:
 
     def generate(self, prompt: str, *, max_tokens: int = 256, temperature: float = 0.0, top_p: float = 0.5,
                  seed: int | None = None, stop: list[str] | None = None, response_format: Any = None,
-                 add_bos: bool = True) -> Generation:
-        """Generate a completion of ``prompt`` and the log-prob of every generated token."""
-        import llama_cpp.llama_cpp as lib
+                 add_bos: bool = True, decoder: str | None = None) -> Generation:
+        """Generate a completion of ``prompt`` and the log-prob of every generated token.
 
+        ``decoder`` (default: the engine's :attr:`decoder`) picks ``plain`` (llama.cpp's own loop) or
+        ``lookup`` (prompt-lookup drafts verified in batches, :mod:`worldevolver.lm.lookup_decoding`),
+        which applies to greedy calls without a grammar on a flash-attention context (see the module
+        docstring); any other call decodes plainly.
+        """
+        decoder = decoder or self.decoder
+        if decoder not in DECODERS:
+            raise ValueError(f"unknown decoder {decoder!r}; choose one of {', '.join(DECODERS)}")
         with self._lock:
             llm = self.llm
             start = time.perf_counter()
@@ -165,43 +204,80 @@ class LocalEngine:
                     "(raise WORLDEVOLVER_LOCAL_N_CTX or shorten the prompt)"
                 )
             max_tokens = min(max_tokens, budget)
-            cached = _shared_prefix(list(llm._input_ids[: llm.n_tokens]), prompt_ids)
+            # the reused prefix: the last prompt token is always evaluated again (its logits start decoding)
+            cached = max(0, min(_shared_prefix(list(llm._input_ids[: llm.n_tokens]), prompt_ids), len(prompt_ids) - 1))
             if seed is not None:
                 llm.set_seed(seed)
             grammar = self._grammar(_schema_from_response_format(response_format))
-            stops = list(stop or [])
-            n_vocab = llm.n_vocab()
-            ids: list[int] = []
-            logprobs: list[float] = []
-            token_texts: list[str] = []  # per-token strings whose concatenation is the decoded text (UTF-8 safe)
-            text = ""
-            finish = "length"
-            gen = llm.generate(prompt_ids, temp=max(temperature, 0.0), top_p=top_p, top_k=0 if temperature else 1,
-                               min_p=0.0, repeat_penalty=1.0, grammar=grammar, reset=True)
-            for token in gen:
-                logits = np.ctypeslib.as_array(lib.llama_get_logits_ith(llm._ctx.ctx, -1), shape=(n_vocab,))
-                logprobs.append(_log_softmax_at(logits, token))
-                if lib.llama_vocab_is_eog(llm._model.vocab, token):
-                    logprobs.pop()
-                    finish = "stop"
-                    break
-                ids.append(token)
-                decoded = llm.detokenize(ids).decode("utf-8", errors="ignore")
-                token_texts.append(decoded[len(text):])
-                text = decoded
-                if stops and any(s in text for s in stops):
-                    finish = "stop"
-                    break
-                if len(ids) >= max_tokens:
-                    break
-            gen.close()
-            if stops:
-                cut = min((text.find(s) for s in stops if s in text), default=-1)
-                if cut >= 0:
-                    text, token_texts, logprobs = _truncate(token_texts, logprobs, cut)
+            stats = LookupStats()
+            if decoder == "lookup" and temperature <= 0 and grammar is None and self.flash_attn:
+                context = LlamaContext(llm)
+                prefill(context, prompt_ids)
+                stream = lookup_greedy_tokens(context, prompt_ids, n_draft=self.n_draft, stats=stats)
+            else:
+                stream = _plain_tokens(llm, prompt_ids, temperature, top_p, grammar)
+            text, token_texts, logprobs, finish = _consume(llm, stream, list(stop or []), max_tokens)
+            self.lookup_stats.add(stats)
+            self.prompt_tokens_seen += len(prompt_ids)
+            self.prompt_tokens_reused += cached
             return Generation(text=text, tokens=token_texts, logprobs=logprobs[: len(token_texts)],
                               prompt_tokens=len(prompt_ids), cached_prompt_tokens=cached, finish_reason=finish,
-                              seconds=time.perf_counter() - start)
+                              seconds=time.perf_counter() - start, drafted_tokens=stats.drafted,
+                              accepted_tokens=stats.accepted)
+
+
+def _plain_tokens(llm: Any, prompt_ids: list[int], temperature: float, top_p: float,
+                  grammar: Any) -> Iterator[tuple[int, float]]:
+    """llama.cpp's own generation loop (reusing the cached prefix) with the log-prob of each token."""
+    import llama_cpp.llama_cpp as lib
+
+    n_vocab = llm.n_vocab()
+    gen = llm.generate(prompt_ids, temp=max(temperature, 0.0), top_p=top_p, top_k=0 if temperature else 1,
+                       min_p=0.0, repeat_penalty=1.0, grammar=grammar, reset=True)
+    try:
+        for token in gen:
+            logits = np.ctypeslib.as_array(lib.llama_get_logits_ith(llm._ctx.ctx, -1), shape=(n_vocab,))
+            yield token, _log_softmax_at(logits, token)
+    finally:
+        gen.close()
+
+
+def _consume(llm: Any, stream: Iterator[tuple[int, float]], stops: list[str],
+             max_tokens: int) -> tuple[str, list[str], list[float], str]:
+    """Read tokens until end of generation, a stop string or ``max_tokens``: (text, pieces, log-probs, finish)."""
+    import llama_cpp.llama_cpp as lib
+
+    ids: list[int] = []
+    logprobs: list[float] = []
+    token_texts: list[str] = []  # per-token strings whose concatenation is the decoded text (UTF-8 safe)
+    text = ""
+    finish = "length"
+    try:
+        for token, logprob in stream:
+            if lib.llama_vocab_is_eog(llm._model.vocab, token):
+                finish = "stop"
+                break
+            logprobs.append(logprob)
+            ids.append(token)
+            decoded = llm.detokenize(ids).decode("utf-8", errors="ignore")
+            token_texts.append(decoded[len(text):])
+            text = decoded
+            if stops and any(s in text for s in stops):
+                finish = "stop"
+                break
+            if len(ids) >= max_tokens:
+                break
+    finally:
+        stream.close()
+    if stops:
+        cut = min((text.find(s) for s in stops if s in text), default=-1)
+        if cut >= 0:
+            text, token_texts, logprobs = _truncate(token_texts, logprobs, cut)
+    return text, token_texts, logprobs, finish
+
+
+def _env_flag(name: str) -> bool:
+    return os.environ.get(name, "0").strip().lower() not in {"0", "false", "no", "off", ""}
 
 
 def _shared_prefix(a: list[int], b: list[int]) -> int:

@@ -12,7 +12,8 @@
 
 Generation runs in :mod:`worldevolver.lm.llama_engine` (per-token log-probs from
 the generation loop itself, grammars for JSON-schema ``response_format``, a KV
-cache that keeps the longest shared prefix); CPU probing (AMX, extra buffer
+cache that keeps the longest shared prefix, a ``decoder`` request parameter that
+picks ``plain`` or ``lookup`` decoding, see :mod:`worldevolver.lm.lookup_decoding`); CPU probing (AMX, extra buffer
 types) in :mod:`worldevolver.lm.hardware`. Their public names stay importable
 from here.
 """
@@ -131,6 +132,7 @@ def _make_provider_class():
                     seed=params.get("seed"),
                     stop=stop,
                     response_format=params.get("response_format"),
+                    decoder=params.get("decoder"),
                 )
             except LocalModelError:
                 raise

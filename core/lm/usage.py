@@ -61,6 +61,8 @@ class Usage(BaseModel):
     llm_calls: int = Field(0, description="LM requests answered, live or replayed (attempts without an answer: not)")
     prompt_tokens: int = Field(0, description="input tokens, as the provider reported them")
     completion_tokens: int = Field(0, description="generated tokens, as the provider reported them")
+    cached_prompt_tokens: int = Field(
+        0, description="prompt tokens served from the provider's prompt (KV) cache, as it reported them")
     latency_s: float = Field(0.0, description="wall-clock seconds of the measured block")
     cost_usd: float | None = Field(
         0.0, description="USD from litellm's bundled price table; 0.0 for local/ models, None when a price is unknown")
@@ -76,6 +78,7 @@ class Usage(BaseModel):
         cost = None if self.cost_usd is None or other.cost_usd is None else self.cost_usd + other.cost_usd
         return Usage(llm_calls=self.llm_calls + other.llm_calls, prompt_tokens=self.prompt_tokens + other.prompt_tokens,
                      completion_tokens=self.completion_tokens + other.completion_tokens,
+                     cached_prompt_tokens=self.cached_prompt_tokens + other.cached_prompt_tokens,
                      latency_s=self.latency_s + other.latency_s, cost_usd=cost)
 
     def __radd__(self, other: Any) -> Usage:
@@ -113,7 +116,10 @@ def usage_from_entries(entries: dict[str, list[dict[str, Any]]], latency_s: floa
     for model, calls in entries.items():
         for entry in calls:
             prompt, completion = _tokens(entry, "prompt_tokens"), _tokens(entry, "completion_tokens")
+            details = entry.get("prompt_tokens_details")
+            cached = _tokens(details, "cached_tokens") if isinstance(details, dict) else 0
             total = total + Usage(llm_calls=1, prompt_tokens=prompt, completion_tokens=completion,
+                                  cached_prompt_tokens=min(cached, prompt),
                                   cost_usd=price_usd(model, prompt, completion))
     return total
 

@@ -33,6 +33,9 @@ class BuildConfig(BaseModel):
         0.15, ge=0.0, le=1.0, description="chance of an insertion before a plan step"
     )
     max_steps: int | None = Field(None, ge=1, description="truncate each trajectory to this many transitions")
+    task_types: tuple[str, ...] | None = Field(
+        None, description="only these task types (environments that name task types, e.g. ScienceWorld's boil)"
+    )
 
     @field_validator("env")
     @classmethod
@@ -86,6 +89,24 @@ def play_episode(env: TextEnv, task: str, rng: random.Random, config: BuildConfi
     )
 
 
+class _TaskTypes:
+    """A view of ``env`` for task selection that lists only the chosen task types (same seeded order rule)."""
+
+    def __init__(self, env: Any, task_types: tuple[str, ...]) -> None:
+        if not hasattr(env, "task_names"):
+            raise ValueError(f"{type(env).__name__} names no task types; drop --task-types")
+        unknown = sorted(set(task_types) - set(env.task_names()))
+        if unknown:
+            raise ValueError(f"unknown task types {', '.join(unknown)}; known: {', '.join(env.task_names())}")
+        self._env, self._types = env, task_types
+
+    def task_names(self) -> list[str]:
+        return [name for name in self._env.task_names() if name in self._types]
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._env, name)
+
+
 def make_env(name: str) -> TextEnv:
     """The builder's simulator of ``name`` (its spec's ``builder_kwargs``, e.g. a long ScienceWorld step limit)."""
     spec = get_spec(name)
@@ -102,7 +123,8 @@ def build_transitions(
     own = env is None
     env = env or make_env(config.env)
     try:
-        tasks = get_spec(config.env).select_tasks(env, config.split, config.n, config.seed)
+        chooser = _TaskTypes(env, config.task_types) if config.task_types else env
+        tasks = get_spec(config.env).select_tasks(chooser, config.split, config.n, config.seed)
         out: list[Trajectory] = []
         bar: Iterable[tuple[int, str]] = tqdm(
             list(enumerate(tasks)),
