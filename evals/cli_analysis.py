@@ -10,7 +10,10 @@ from pathlib import Path
 
 from worldevolver.evals.cli_predict import add_predict_options, failure_exit
 from worldevolver.evals.envs.registry import list_envs
-from worldevolver.evals.predict import PredictConfig, PredictRun
+from worldevolver.evals.grid.chains import ChainSpec
+from worldevolver.evals.grid.driver import run_grid, stop_on_errors
+from worldevolver.evals.grid.executor import make_executor
+from worldevolver.evals.predict import PredictConfig
 from worldevolver.evals.runs import RunDir
 from worldevolver.evals.summary import SweepRow, SweepSummary
 from worldevolver.lm.factory import DEFAULT_MODEL
@@ -36,6 +39,10 @@ def _cmd_report(args: argparse.Namespace) -> int:
     print(text)
     for path in paths:
         print(f"wrote {path}", file=sys.stderr)
+    if args.html:
+        from worldevolver.evals.report_html import html_page, write_html
+
+        print(f"wrote {write_html(html_page(text, paths, args.runs), args.html)}", file=sys.stderr)
     return 0
 
 
@@ -70,26 +77,43 @@ def sweep_table(rows: list[SweepRow]) -> str:
     return "\n".join(table)
 
 
-def _cmd_sweep(args: argparse.Namespace) -> int:
-    out = RunDir(args.out)
-    rows = []
-    failed = 0
+def sweep_chains(args: argparse.Namespace) -> list[ChainSpec]:
+    """The sweep's cells as grid chains, each in ``OUT/<method>-kme<k>-kms<k>-seed<seed>`` (as before the grid)."""
     cells = sweep_cells(args.methods.split(","), _ints(args.k_episodic_grid), _ints(args.k_semantic_grid),
                         _ints(args.order_seeds))
-    for i, (method, kme, kms, seed) in enumerate(cells, start=1):
-        print(f"[{i}/{len(cells)}] {method} k_ME={kme} k_MS={kms} order_seed={seed}", file=sys.stderr)
+    specs = []
+    for method, kme, kms, seed in cells:
+        name = f"{method}-kme{kme}-kms{kms}-seed{seed}"
         cfg = model_from_args(PredictConfig, args, method=method, k_episodic=kme, k_semantic=kms, order_seed=seed,
-                              out=str(out / f"{method}-kme{kme}-kms{kms}-seed{seed}"))
-        run = PredictRun(cfg)
-        summary = run.run()
-        failed += run.failed_predictions
-        rows.append(SweepRow(method=method, k_episodic=kme, k_semantic=kms, order_seed=seed, n=summary["n"],
-                             exact_match=summary["exact_match"], token_f1_mean=summary["token_f1_mean"],
+                              out=str(Path(args.out) / name))
+        specs.append(ChainSpec(kind="predict", name=name, group=f"{method}-kme{kme}-kms{kms}",
+                               config=cfg.model_dump()))
+    return specs
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    """The sweep as a grid of prediction chains (serial, or ``--workers N`` on Ray); its table and summary."""
+    out = RunDir(args.out)
+    specs = sweep_chains(args)
+    executor = make_executor(args.workers, args.ray_address, args.max_retries)
+    try:
+        results = run_grid(specs, executor, progress=args.progress, desc="sweep")  # its cells: none
+    finally:
+        executor.close()
+    stop_on_errors(list(results.values()), args.out)  # a chain that could not finish: exit 2, finished ones kept
+    rows = []
+    failed = sum(r.failures for r in results.values())
+    for spec in specs:
+        summary = json.loads((Path(spec.out) / "summary.json").read_text(encoding="utf-8"))
+        cfg = spec.config
+        rows.append(SweepRow(method=cfg["method"], k_episodic=cfg["k_episodic"], k_semantic=cfg["k_semantic"],
+                             order_seed=cfg["order_seed"], n=summary["n"], exact_match=summary["exact_match"],
+                             token_f1_mean=summary["token_f1_mean"],
                              seconds_per_transition=summary["cost"]["seconds_per_transition"]))
     text = sweep_table(rows)
     out.write_summary(SweepSummary(rows=rows, table=text))
     print(text)
-    print(f"failures: {failed} failed prediction(s) over {len(cells)} run(s)")
+    print(f"failures: {failed} failed prediction(s) over {len(specs)} run(s)")
     return failure_exit(failed, "prediction(s)", args.allow_failures, None)
 
 
@@ -161,6 +185,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     report = subparsers.add_parser("report", help="paper-style tables and PNG plots for run folders")
     report.add_argument("runs", nargs="+", help="run folders holding summary.json")
     report.add_argument("--plots", default=None, help="folder for the PNG plots (default: the first run)")
+    report.add_argument("--html", default=None, metavar="OUT.html",
+                        help="also write one self-contained HTML page of every table and figure")
     report.set_defaults(func=_cmd_report)
 
     sweep = subparsers.add_parser("sweep", help="grid of methods x k_ME x k_MS x order seeds, one table")
@@ -169,6 +195,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sweep.add_argument("--k-semantic-grid", default="1,2,4", help="k_MS values (for methods with M_S)")
     sweep.add_argument("--order-seeds", default="0", help="deployment-order seeds, e.g. 0,1,2,3,4")
     sweep.add_argument("--out", default="runs/sweep")
+    sweep.add_argument("--workers", type=int, default=1, help="parallel cells on a local Ray instance (1: serial)")
+    sweep.add_argument("--ray-address", default=None, help="run on an existing Ray cluster")
+    sweep.add_argument("--max-retries", type=int, default=3, help="retries of a cell whose worker died")
     add_predict_options(sweep, exclude=("method", "out"))
     sweep.set_defaults(func=_cmd_sweep)
 

@@ -86,7 +86,55 @@ def ece_f1(confidences: Sequence[float | None], f1s: Sequence[float], bins: int 
 
 
 def c_index(confidences: Sequence[float | None], f1s: Sequence[float]) -> float | None:
-    """Concordance of q with F1 over pairs whose F1 differs (ties in q count 1/2)."""
+    """Concordance of q with F1 over pairs whose F1 differs (ties in q count 1/2), in O(n log n).
+
+    Pairs are counted by sweeping the steps in F1 order: a Fenwick tree over the rank of q holds
+    the steps of strictly lower F1, so each step finds how many of them have a lower q (concordant)
+    and an equal q (a tie) in O(log n). The counts are integers, so the value equals the pairwise
+    definition's exactly (``c_index_pairwise``, kept as the reference).
+    """
+    pairs = [(c, f) for c, f in zip(confidences, f1s, strict=True) if c is not None]
+    n = len(pairs)
+    if n < 2:
+        return None
+    conf = np.asarray([c for c, _ in pairs], dtype=float)
+    f1 = np.asarray([f for _, f in pairs], dtype=float)
+    _, c_rank = np.unique(conf, return_inverse=True)
+    _, f_counts = np.unique(f1, return_counts=True)
+    comparable = n * (n - 1) // 2 - int(sum(int(k) * (int(k) - 1) // 2 for k in f_counts))
+    if comparable == 0:
+        return None
+    order = np.lexsort((c_rank, f1))
+    tree = [0] * (int(c_rank.max()) + 2)
+
+    def below(rank: int) -> int:  # inserted steps with q rank < rank
+        total = 0
+        while rank > 0:
+            total += tree[rank]
+            rank -= rank & -rank
+        return total
+
+    twice_concordant = 0  # 2 x concordant: a lower q counts 2, an equal q 1
+    i = 0
+    while i < n:
+        j = i
+        while j < n and f1[order[j]] == f1[order[i]]:
+            j += 1
+        for k in order[i:j]:
+            rank = int(c_rank[k])
+            lower, upto = below(rank), below(rank + 1)
+            twice_concordant += 2 * lower + (upto - lower)
+        for k in order[i:j]:
+            pos = int(c_rank[k]) + 1
+            while pos < len(tree):
+                tree[pos] += 1
+                pos += pos & -pos
+        i = j
+    return twice_concordant / 2 / comparable
+
+
+def c_index_pairwise(confidences: Sequence[float | None], f1s: Sequence[float]) -> float | None:
+    """The O(n²) pairwise definition of :func:`c_index` (the reference its tests compare against)."""
     pairs = [(c, f) for c, f in zip(confidences, f1s, strict=True) if c is not None]
     concordant = 0.0
     comparable = 0

@@ -1,0 +1,112 @@
+"""One executor interface, two engines: in-process serial, and Ray (a local instance or a cluster).
+
+``--workers N`` on one machine runs on a local Ray instance (``num_cpus=N``), ``--ray-address ADDR``
+on an existing cluster, ``--workers 1`` without an address in the driver process itself. A process
+pool was measured against local Ray on this 2-core machine (``benchmarks/grid_speedup.py`` prints
+both start-ups, until 2 workers have imported the chain runner; ``docs/results.md``): the pool is
+ready about 6-7 s sooner (Ray: 8 s on an idle machine, 13.5 s at load 13) and both stop in under 2 s.
+Every chain runs for minutes, so that difference is a few percent of a grid, and Ray gives what a
+pool does not: a dead worker's task is retried on its own (``max_retries``; a broken pool fails every
+pending future) while the other workers go on, and the same code runs on a cluster. So there is no
+pool engine.
+
+Each Ray task runs one chain in a worker process (one CPU each: the embedded model is single-threaded)
+and retries when its worker dies (``max_retries``) or when its folder is still locked by the attempt
+that died (``retry_exceptions``); the retried chain resumes from its last checkpoint. On a cluster the
+grid folder must be on storage every node sees, and every node needs the package installed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any, Protocol
+
+from worldevolver.evals.grid.chains import ChainResult, ChainSpec
+from worldevolver.evals.grid.worker import run_chain
+from worldevolver.evals.runs import RunLockedError
+
+ChainFn = Callable[[ChainSpec], ChainResult]
+OnDone = Callable[[ChainSpec, ChainResult], None]
+
+
+class Executor(Protocol):
+    """Runs chains, calling ``on_done`` in the driver as each one finishes (in any order)."""
+
+    name: str
+
+    def run(self, specs: Sequence[ChainSpec], on_done: OnDone) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class SerialExecutor:
+    """Every chain in this process, one after another (``--workers 1``)."""
+
+    name = "serial"
+
+    def __init__(self, fn: ChainFn = run_chain):
+        self.fn = fn
+
+    def run(self, specs: Sequence[ChainSpec], on_done: OnDone) -> None:
+        for spec in specs:
+            on_done(spec, self.fn(spec))
+
+    def close(self) -> None:
+        pass
+
+
+class RayExecutor:
+    """Chains as Ray tasks on a local instance of ``workers`` CPUs, or on the cluster at ``address``.
+
+    Args:
+        workers: CPUs of the local instance (ignored with ``address``).
+        address: an existing cluster (``ray start --head`` prints it); None starts a local instance.
+        max_retries: retries of a chain whose worker died.
+        fn: the function each task runs (:func:`run_chain`).
+    """
+
+    name = "ray"
+
+    def __init__(self, workers: int = 2, address: str | None = None, max_retries: int = 3, fn: ChainFn = run_chain):
+        import ray
+
+        self.ray = ray
+        self.workers, self.address, self.max_retries, self.fn = workers, address, max_retries, fn
+        self._owned = False
+        if not ray.is_initialized():
+            if address:
+                ray.init(address=address, log_to_driver=False)
+            else:
+                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+            self._owned = True
+        self._task = ray.remote(num_cpus=1, max_retries=max_retries, retry_exceptions=[RunLockedError])(fn)
+
+    def run(self, specs: Sequence[ChainSpec], on_done: OnDone) -> None:
+        ray = self.ray
+        pending: dict[Any, ChainSpec] = {self._task.remote(spec): spec for spec in specs}
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            for ref in ready:
+                spec = pending.pop(ref)
+                try:
+                    result = ray.get(ref)
+                except Exception as exc:  # retries exhausted (worker died every time) or an unexpected error
+                    text = " ".join(str(exc).split())[:300]
+                    result = ChainResult(name=spec.name, status="error", exit_code=2,
+                                         error=f"{type(exc).__name__} after {self.max_retries} retries: {text}")
+                on_done(spec, result)
+
+    def close(self) -> None:
+        if self._owned:
+            self.ray.shutdown()
+            self._owned = False
+
+
+def make_executor(workers: int = 1, ray_address: str | None = None, max_retries: int = 3,
+                  fn: ChainFn = run_chain) -> Executor:
+    """Serial for one local worker, else Ray (local with ``workers`` CPUs, or the cluster at ``ray_address``)."""
+    if workers < 1:
+        raise ValueError(f"--workers must be at least 1 (got {workers})")
+    if workers == 1 and not ray_address:
+        return SerialExecutor(fn)
+    return RayExecutor(workers=workers, address=ray_address, max_retries=max_retries, fn=fn)

@@ -1,0 +1,199 @@
+"""``table2``: the prediction grid (environments × methods × k settings × deployment orders) and its tables.
+
+Chains: one :class:`~worldevolver.evals.predict.PredictRun` per (environment, method, k_ME, k_MS,
+order seed), in ``DIR/chains/<env>-<method>-kme<k>-kms<k>-order<seed>``. Every method runs at the
+base k (``--k-episodic``/``--k-semantic``); with ``--k-episodic-grid``/``--k-semantic-grid`` the
+methods that use M_E (resp. M_S) also run every k of the grid, and the k-sweep table appears.
+
+Tables (pure functions of the records, :func:`table2_rows` then :func:`table2_tables`): the main
+table (methods as rows; EM, token F1 and cosine per environment as mean ± std over orders, in %),
+the calibration table (ECE-F1 over 10 bins and the F1 C-index, each over the predictions of all
+orders pooled), the runtime table (per transition, mean over orders) and the k sweep. Every
+summary is recomputed from the chain's records (cosine with the chain's own embedder).
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from typing import Any
+
+from pydantic import BaseModel, Field
+
+from worldevolver.evals.components import make_embedder
+from worldevolver.evals.grid.chains import ChainSpec, pin_endpoint
+from worldevolver.evals.grid.layout import markdown, mean_std, num
+from worldevolver.evals.grid.merge import CHAINS_DIR, ChainData
+from worldevolver.evals.metrics import c_index, ece_f1, safe_mean
+from worldevolver.evals.summary import PredictSummary, summarize
+from worldevolver.programs.methods import method_of
+
+
+class Table2Grid(BaseModel):
+    """The prediction grid a ``table2`` call asks for."""
+
+    envs: list[str]
+    data: list[str]
+    methods: list[str]
+    orders: list[int]
+    k_episodic_grid: list[int] = Field(default_factory=list)
+    k_semantic_grid: list[int] = Field(default_factory=list)
+    api_bases: list[str] = Field(default_factory=list, description="endpoints; each chain pinned to one")
+    base: dict[str, Any] = Field(default_factory=dict, description="PredictConfig fields every chain shares")
+    out: str
+
+
+def k_settings(method: str, base_kme: int, base_kms: int, kme_grid: list[int], kms_grid: list[int]):
+    """(k_ME, k_MS) pairs a method runs: the base pair, then the grid over the memories the method uses."""
+    grounders = method_of(method).grounders
+    kmes = kme_grid if kme_grid and "episodic" in grounders else [base_kme]
+    kmss = kms_grid if kms_grid and "rules" in grounders else [base_kms]
+    pairs = [(base_kme, base_kms)] + [(a, b) for a in kmes for b in kmss]
+    return list(dict.fromkeys(pairs))
+
+
+def table2_chains(grid: Table2Grid) -> list[ChainSpec]:
+    """Every chain of the grid, in a fixed order (environment, method, k, order)."""
+    if len(grid.envs) != len(grid.data):
+        raise ValueError(f"--env names {len(grid.envs)} environment(s) but --data {len(grid.data)} set(s): "
+                         "give one transition set per environment")
+    for method in grid.methods:
+        method_of(method)  # an unknown method: one line listing the known ones
+    base_kme, base_kms = int(grid.base.get("k_episodic", 5)), int(grid.base.get("k_semantic", 1))
+    specs = []
+    for env, data in zip(grid.envs, grid.data, strict=True):
+        for method in grid.methods:
+            for kme, kms in k_settings(method, base_kme, base_kms, grid.k_episodic_grid, grid.k_semantic_grid):
+                group = f"{env}-{method}-kme{kme}-kms{kms}"
+                for seed in grid.orders:
+                    name = f"{group}-order{seed}"
+                    config = grid.base | {"env": env, "data": data, "method": method, "k_episodic": kme,
+                                          "k_semantic": kms, "order_seed": seed,
+                                          "out": f"{grid.out}/{CHAINS_DIR}/{name}"}
+                    if grid.api_bases:
+                        config["api_base"] = pin_endpoint(name, grid.api_bases)
+                    specs.append(ChainSpec(kind="predict", name=name, group=group, config=config))
+    return specs
+
+
+class Table2Row(BaseModel):
+    """One cell of the prediction grid: a method at one k setting on one environment, over its orders."""
+
+    model: str
+    env: str
+    method: str
+    k_episodic: int
+    k_semantic: int
+    orders: list[int | None]
+    n: list[int]
+    exact_match: list[float]
+    token_f1_mean: list[float]
+    cosine: list[float | None]
+    ece_f1_pooled: float | None
+    f1_c_index_pooled: float | None
+    n_pooled: int
+    seconds_per_transition: float | None
+    llm_calls_per_transition: float | None
+    prompt_tokens_per_transition: float | None
+    completion_tokens_per_transition: float | None
+    failures: int
+
+
+def _resummarize(chain: ChainData, embedders: dict[tuple[str, str | None], Any]) -> PredictSummary:
+    cfg = chain.config
+    key = (str(cfg.get("embedder")), cfg.get("embedder_api_base"))
+    if key not in embedders:
+        embedders[key] = make_embedder(cfg.get("embedder"), api_base=cfg.get("embedder_api_base"))
+    run = {"config": cfg, "method": cfg["method"], "model": cfg["model"], "env": cfg["env"], "preset": cfg["preset"]}
+    return summarize(chain.transitions, run=run, embedder=embedders[key])
+
+
+def table2_rows(chains: list[ChainData]) -> list[Table2Row]:
+    """One row per (model, environment, method, k_ME, k_MS), orders in seed order; chains of other kinds skipped."""
+    groups: dict[tuple[str, str, str, int, int], list[tuple[ChainData, PredictSummary]]] = defaultdict(list)
+    embedders: dict[tuple[str, str | None], Any] = {}
+    for chain in chains:
+        if chain.kind != "predict":
+            continue
+        c = chain.config
+        groups[(c["model"], c["env"], c["method"], int(c["k_episodic"]), int(c["k_semantic"]))].append(
+            (chain, _resummarize(chain, embedders)))
+    rows = []
+    for (model, env, method, kme, kms), members in groups.items():
+        members.sort(key=lambda m: (m[0].config.get("order_seed") is not None, m[0].config.get("order_seed") or 0))
+        pooled = [r for chain, _ in members for r in chain.transitions]
+        sums = [s for _, s in members]
+        conf, f1s = [r.confidence for r in pooled], [r.token_f1 for r in pooled]
+        rows.append(Table2Row(
+            model=model, env=env, method=method, k_episodic=kme, k_semantic=kms,
+            orders=[c.config.get("order_seed") for c, _ in members], n=[s.n for s in sums],
+            exact_match=[s.exact_match for s in sums], token_f1_mean=[s.token_f1_mean for s in sums],
+            cosine=[s.cosine_similarity for s in sums], ece_f1_pooled=ece_f1(conf, f1s),
+            f1_c_index_pooled=c_index(conf, f1s), n_pooled=len(pooled),
+            seconds_per_transition=safe_mean(s.cost.seconds_per_transition for s in sums),
+            llm_calls_per_transition=safe_mean(s.cost.llm_calls_per_transition for s in sums),
+            prompt_tokens_per_transition=safe_mean(s.cost.prompt_tokens_per_transition for s in sums),
+            completion_tokens_per_transition=safe_mean(s.cost.completion_tokens_per_transition for s in sums),
+            failures=sum(s.failures.n for s in sums)))
+    return rows
+
+
+def _main_rows(rows: list[Table2Row], main_k: tuple[int, int] | None) -> dict[tuple[str, str], dict[str, Table2Row]]:
+    """(model, method) -> env -> the row at ``main_k`` (else the method's first k setting)."""
+    table: dict[tuple[str, str], dict[str, Table2Row]] = {}
+    for row in rows:
+        cell = table.setdefault((row.model, row.method), {})
+        at_main = main_k is not None and (row.k_episodic, row.k_semantic) == main_k
+        if row.env not in cell or at_main:
+            cell[row.env] = row
+    return table
+
+
+def table2_tables(rows: list[Table2Row], main_k: tuple[int, int] | None = (5, 1)) -> dict[str, str]:
+    """The paper-layout tables of a prediction grid, by title."""
+    envs = list(dict.fromkeys(r.env for r in rows))
+    models = {r.model for r in rows}
+    main = _main_rows(rows, main_k)
+
+    def label(model: str, method: str) -> str:
+        return f"{method} ({model})" if len(models) > 1 else method
+
+    def block(fn, width: int) -> tuple[list[str], list[list[str]]]:
+        body = []
+        for (model, method), cells in main.items():
+            line = [label(model, method)]
+            for env in envs:
+                line += fn(cells[env]) if env in cells else ["–"] * width
+            body.append(line)
+        return body
+
+    groups = [(env, 3) for env in envs]
+    tables = {
+        "Prediction (mean ± std over orders, %)": markdown(
+            ["method"] + ["EM", "token F1", "cosine"] * len(envs),
+            block(lambda r: [mean_std(r.exact_match), mean_std(r.token_f1_mean), mean_std(r.cosine)], 3), groups),
+        "Calibration (pooled over orders)": markdown(
+            ["method"] + ["ECE-F1-10", "F1 C-index", "n"] * len(envs),
+            block(lambda r: [num(r.ece_f1_pooled, 3), num(r.f1_c_index_pooled, 3), str(r.n_pooled)], 3), groups),
+        "Runtime (per transition, mean over orders)": markdown(
+            ["method"] + ["s", "LLM calls", "prompt tok", "completion tok"] * len(envs),
+            block(lambda r: [num(r.seconds_per_transition), num(r.llm_calls_per_transition),
+                             num(r.prompt_tokens_per_transition, 0), num(r.completion_tokens_per_transition, 0)], 4),
+            [(env, 4) for env in envs]),
+    }
+    swept = defaultdict(set)
+    for r in rows:
+        swept[(r.model, r.method)].add((r.k_episodic, r.k_semantic))
+    sweep_rows = sorted({(r.model, r.method, r.k_episodic, r.k_semantic) for r in rows
+                         if len(swept[(r.model, r.method)]) > 1})
+    if sweep_rows:
+        by_key = {(r.model, r.method, r.k_episodic, r.k_semantic, r.env): r for r in rows}
+        body = []
+        for model, method, kme, kms in sweep_rows:
+            line = [label(model, method), str(kme), str(kms)]
+            for env in envs:
+                r = by_key.get((model, method, kme, kms, env))
+                line += [mean_std(r.exact_match), mean_std(r.token_f1_mean)] if r else ["–", "–"]
+            body.append(line)
+        tables["k sweep (mean ± std over orders, %)"] = markdown(
+            ["method", "k_ME", "k_MS"] + ["EM", "token F1"] * len(envs), body, [(env, 2) for env in envs])
+    return tables

@@ -1,0 +1,82 @@
+"""Running one chain inside a worker process (or in the driver, for the serial executor).
+
+Everything heavy is built once per process and reused by every chain the process runs: the
+embedded model (the LM layer keeps one llama.cpp context per model and process) and, for planning,
+the simulator of each (environment, options) pair — a ScienceWorld JVM or an ALFWorld game loader
+costs seconds to start, and a chain of one task would otherwise pay it every time. A chain's own
+progress display is off; the driver shows the grid's.
+
+Errors a rerun cannot fix (bad options, a run folder holding another run, a provider that cannot
+answer) come back as a :class:`~worldevolver.evals.grid.chains.ChainResult` with ``status="error"``
+instead of an exception, so one bad chain never stops the others and a ``SystemExit`` never kills
+a pool or Ray worker. A folder still locked (a killed attempt not yet reaped) is raised, and retried.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Any
+
+from worldevolver.evals.grid.chains import ChainResult, ChainSpec, quiet_progress
+from worldevolver.evals.plan import PlanConfig, PlanRun, build_env
+from worldevolver.evals.predict import PredictConfig, PredictRun
+from worldevolver.evals.runs import RunLockedError, RunStopped
+from worldevolver.lm.errors import CorruptCacheError, ProviderError
+
+_ENVS: dict[str, Any] = {}  # one simulator per (environment, planning options) and process
+
+
+def _env_for(config: PlanConfig) -> Any:
+    key = "|".join(str(x) for x in (config.env, config.agent == "expert", config.simplifications,
+                                      config.alfworld_expert))
+    if key not in _ENVS:
+        _ENVS[key] = build_env(config)
+    return _ENVS[key]
+
+
+def headline_of(kind: str, summary: dict[str, Any]) -> dict[str, float]:
+    """The metrics a progress line shows for a finished chain."""
+    if kind == "predict":
+        return {"em": float(summary["exact_match"]), "f1": float(summary["token_f1_mean"])}
+    return {"sr": float(summary["success_rate"]), "progress": float(summary["progress_rate"])}
+
+
+def _run_plan(cfg: PlanConfig) -> tuple[dict[str, Any], int]:
+    """One planning chain on this process's simulator; the world model (an oracle's shadow simulator: a JVM
+    for ScienceWorld) is closed afterwards, since the worker process outlives the chain."""
+    env = _env_for(cfg)
+    world_model = PlanRun(cfg, env=env).build_world_model()
+    try:
+        run = PlanRun(cfg, env=env, world_model=False if world_model is None else world_model)
+        summary = run.run()
+        return summary, run.failed_steps
+    finally:
+        close = getattr(world_model, "close", None)
+        if callable(close):
+            close()
+
+
+def run_chain(spec: ChainSpec) -> ChainResult:
+    """Run (or resume, or just re-read) one chain to its end; never raises for a chain's own errors."""
+    start = time.perf_counter()
+    try:
+        if spec.kind == "predict":
+            cfg = PredictConfig(**spec.config | {"progress": quiet_progress(PredictConfig)})
+            run: Any = PredictRun(cfg)
+            summary = run.run()
+            failures = run.failed_predictions
+        else:
+            cfg = PlanConfig(**spec.config | {"progress": quiet_progress(PlanConfig)})
+            summary, failures = _run_plan(cfg)
+    except RunLockedError:
+        raise  # a killed attempt may still hold the folder: the executor retries
+    except RunStopped as exc:
+        return ChainResult(name=spec.name, status="error", error=str(exc), exit_code=exc.exit_code,
+                           wall_s=time.perf_counter() - start, pid=os.getpid())
+    except (OSError, KeyError, ValueError, CorruptCacheError, ProviderError) as exc:
+        text = " ".join((str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)).split())
+        return ChainResult(name=spec.name, status="error", error=f"{type(exc).__name__}: {text}", exit_code=2,
+                           wall_s=time.perf_counter() - start, pid=os.getpid())
+    return ChainResult(name=spec.name, status="done", headline=headline_of(spec.kind, summary), failures=failures,
+                       wall_s=time.perf_counter() - start, pid=os.getpid())
