@@ -15,13 +15,23 @@ from collections.abc import Sequence
 from pydantic import ValidationError
 
 from worldevolver import __version__
-from worldevolver.evals import cli_analysis, cli_build, cli_plan, cli_predict
+from worldevolver.evals import (
+    cli_analysis,
+    cli_build,
+    cli_export,
+    cli_optimize,
+    cli_oracle_study,
+    cli_plan,
+    cli_predict,
+    cli_tables,
+)
 from worldevolver.evals.runs import RunStopped
 from worldevolver.lm.errors import CorruptCacheError, ProviderError
 from worldevolver.options import add_lm_options, lm_from_args
 
 # Modules that add subcommands, in the order of the help listing.
-SUBCOMMAND_MODULES = (cli_build, cli_predict, cli_analysis, cli_plan)
+SUBCOMMAND_MODULES = (cli_build, cli_predict, cli_analysis, cli_plan, cli_oracle_study, cli_optimize, cli_tables,
+                      cli_export)
 
 
 def _cmd_doctor(args: argparse.Namespace) -> int:

@@ -1,9 +1,10 @@
 """``worldevolver plan``: the planning evaluation from the command line.
 
 Its options are generated from :class:`~worldevolver.evals.plan.PlanConfig` (``--max-tokens`` is
-the agent's completion budget). Sampling is fixed by the protocol (trial i: seed 42 + i;
-temperature 0 on trial 0, then ``--retry-temperature``), so the shared ``--temperature`` /
-``--seed`` LM options are accepted but not used here.
+the agent's completion budget). Sampling follows the protocol: trial i samples with ``--seed`` + i
+(42 + i), at ``--temperature`` (0) on trial 0, then ``--retry-temperature``; ``--run-seed`` shifts
+every seed and the task order, and ``--runs N`` runs N complete runs (mean ± std,
+:mod:`worldevolver.evals.plan_runs`).
 """
 
 from __future__ import annotations
@@ -11,8 +12,9 @@ from __future__ import annotations
 import argparse
 import json
 
-from worldevolver.evals.cli_predict import failure_exit
+from worldevolver.evals.cli_predict import add_no_progress, failure_exit
 from worldevolver.evals.plan import PlanConfig, PlanRun
+from worldevolver.evals.plan_runs import format_runs, run_repeated
 from worldevolver.options import add_lm_options, add_model_options, model_from_args
 from worldevolver.programs.agents import list_agents
 
@@ -22,6 +24,7 @@ def add_plan_options(parser: argparse.ArgumentParser) -> None:
     add_model_options(parser, PlanConfig)
     # PlanConfig.agent_max_tokens is --max-tokens
     add_lm_options(parser, exclude=(*PlanConfig.model_fields, "max_tokens"))
+    add_no_progress(parser)
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:
@@ -29,6 +32,10 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         print("\n".join(list_agents()))
         return 0
     config = model_from_args(PlanConfig, args)
+    if config.runs > 1:  # N complete runs, mean ± std (the reset control)
+        repeated = run_repeated(config)
+        print(format_runs(repeated))
+        return failure_exit(repeated.failed_steps, "agent step(s)", config.allow_failures, config.out)
     run = PlanRun(config)
     summary = run.run()
     keys = ("n_tasks", "n_trials", "success_rate", "success_rate_ci95", "success_at_1", "progress_rate",

@@ -1,8 +1,8 @@
 """``worldevolver predict``: the prediction evaluation from the command line.
 
-Its options are generated from :class:`~worldevolver.evals.predict.PredictConfig` (plus the LM
-options the config does not hold: ``--temperature``, ``--top-p`` and ``--seed`` are accepted for
-every LLM-calling subcommand, and prediction samples at the paper's settings).
+Its options are generated from :class:`~worldevolver.evals.predict.PredictConfig`, which holds the
+world model's sampling (``--temperature``, ``--top-p``, ``--seed``: the paper's 0, 0.5, 42 by
+default; ``--run-seed`` shifts the seed and the deployment order), plus the LM options it does not hold.
 """
 
 from __future__ import annotations
@@ -21,6 +21,14 @@ def add_predict_options(parser: argparse.ArgumentParser, *, exclude: Collection[
     """The :class:`PredictConfig` options (but ``exclude``) and the remaining LM options; shared with the sweep."""
     add_model_options(parser, PredictConfig, exclude=exclude)
     add_lm_options(parser, exclude=PredictConfig.model_fields)
+    if "progress" not in exclude:
+        add_no_progress(parser)
+
+
+def add_no_progress(parser: argparse.ArgumentParser) -> None:
+    """``--no-progress``, the older spelling of ``--progress none`` (kept for scripts that use it)."""
+    parser.add_argument("--no-progress", dest="progress", action="store_const", const="none",
+                        help="same as --progress none")
 
 
 def _cmd_predict(args: argparse.Namespace) -> int:

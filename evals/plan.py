@@ -28,33 +28,49 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
-from tqdm import tqdm
+from pydantic import ConfigDict, Field, field_validator, model_validator
 
 from worldevolver.evals import plan_metrics as pm
-from worldevolver.evals.components import RunConfigBase, agent_for, build_rawm_library, make_embedder, world_model_for
+from worldevolver.evals.components import (
+    WorldModelOptions,
+    agent_for,
+    build_rawm_library,
+    make_embedder,
+    world_model_for,
+)
+from worldevolver.evals.dspy_bridge import load_compiled, read_state_meta
 from worldevolver.evals.envs.registry import get_spec, list_envs
 from worldevolver.evals.envs.spec import EnvOptions
+from worldevolver.evals.plan_trials import TrialRecord, run_order, trial_seed, trial_temperature
+from worldevolver.evals.progress import PROGRESS_HELP, Progress, ProgressMode, progress_mode
 from worldevolver.evals.records import JsonlWriter
 from worldevolver.evals.runs import FailureStreak, RunDir, RunStopped
 from worldevolver.lm.replay import CacheMode, CorruptCacheError, ProviderError, ReplayMissError
+from worldevolver.lm.tokens import token_counter
 from worldevolver.options import Cli, lm_option
 from worldevolver.programs.agents import ExpertPolicy, agent_class, list_agents
 from worldevolver.programs.base import WorldModelConfig
 from worldevolver.programs.methods import PresetChoice, preset_config
 from worldevolver.programs.planning import StepRecord, run_episode
 
-BASE_SEED = 42
+UNCAPPED = 10**9  # an agent history budget of 0: no cap
 STEPS, TRIALS = "steps.jsonl", "trials.jsonl"
 GATED_METHODS = ("worldevolver", "worldevolver-memo")
 
 
-class PlanConfig(RunConfigBase):
-    """Settings of one planning run (also written into its summary); ``worldevolver plan``'s options."""
+class PlanConfig(WorldModelOptions):
+    """Settings of one planning run (also written into its summary); ``worldevolver plan``'s options.
+
+    The world-model options (k_ME, k_MS, h, budgets, embedder, RAWM-φ key, run seed) are
+    :class:`~worldevolver.evals.components.WorldModelOptions`, shared with ``predict``; budgets left
+    unset take the preset's value. ``temperature`` is trial 0's, ``seed`` the base of the trial seeds.
+    """
 
     model_config = ConfigDict(extra="forbid")
+    preset_fields: ClassVar[dict[str, str]] = {"wm_max_tokens": "max_tokens", "agent_max_tokens": "agent_max_tokens",
+                                               "history_token_budget": "history_token_budget"}
 
     env: Annotated[str, Cli(choices=list_envs)] = Field(
         description="a registered environment (alfworld, scienceworld, textworld)")
@@ -81,21 +97,27 @@ class PlanConfig(RunConfigBase):
         "gated", description="always: show every prediction (WorldEvolver w/o F_t)")
     expert_p: float = Field(0.0, ge=0.0, le=1.0, description="expert agent: random-action probability")
     corruption_rate: float = Field(0.3, ge=0.0, le=1.0, description="noisy-oracle corruption rate")
-    retry_temperature: float = Field(0.7, description="temperature of trials >= 2")
+    temperature: float = lm_option("temperature", description="sampling temperature of trial 0 (paper: 0)")
+    retry_temperature: float = Field(0.7, description="temperature of trials >= 2 (paper: 0 throughout; see "
+                                                      "docs/protocol.md)")
     top_p: float = lm_option("top_p")
-    agent_max_tokens: Annotated[int, Cli(flag="--max-tokens")] = Field(
-        128, description="the agent's completion budget per call")
-    wm_max_tokens: int = Field(160, description="the world model's completion budget per call")
-    history_token_budget: int = Field(2000, description="tokens of interaction history the agent is shown")
+    seed: int = lm_option("seed", description="trial i samples with seed + i (paper: 42)")
+    agent_max_tokens: Annotated[int | None, Cli(flag="--max-tokens")] = Field(
+        None, ge=1, description="the agent's completion budget per call (default: paper 512, fast 128)")
+    wm_max_tokens: int | None = Field(
+        None, ge=1, description="the world model's completion budget per call (default: paper 512, fast 160)")
+    history_token_budget: int | None = Field(
+        None, ge=0, description="tokens of interaction history the agent is shown (0: no cap; default: paper "
+                                "24000, fast 2000)")
+    runs: int = Field(1, ge=1, description="complete runs with run seeds run_seed .. run_seed + N - 1, each in "
+                                           "<out>/run-<seed>; the summary gives mean and std (the reset control)")
     simplifications: str = Field(
         "agentboard", description="ScienceWorld simplifications (agentboard: the AgentBoard set; '' for none)")
+    programs: Annotated[list[str] | None, Cli(flag="--program")] = Field(
+        None, description="compiled DSPy JSON states (worldevolver optimize; repeatable), each loaded into the agent "
+                          "or the world model it was compiled for")
     rawm_data: str | None = Field(
         None, description="rawm-phi: Word2World file whose transitions form its fixed retrieval library")
-    embedder: str = Field(
-        "minilm", description="rawm-phi's library embeddings: minilm (offline) or a litellm embedding model "
-                              "(openai/..., hosted_vllm/...)")
-    embedder_api_base: str | None = Field(
-        None, description="endpoint of a self-hosted embedding server (with a litellm --embedder)")
     alfworld_expert: Literal["walkthrough", "planner"] | None = Field(
         None, description="ALFWorld expert: the stored walkthrough, or the planner re-planning every step "
                           "(default: planner for --agent expert, else walkthrough)")
@@ -103,7 +125,8 @@ class PlanConfig(RunConfigBase):
     cache_mode: CacheMode = lm_option("cache_mode")
     cache_dir: str | None = lm_option("cache_dir")
     bootstrap_resamples: int = Field(10_000, description="bootstrap resamples of the 95% confidence intervals")
-    progress: bool = Field(True, description="show the progress bar")
+    progress: ProgressMode = Field("auto", description=PROGRESS_HELP)
+    coerce_progress = field_validator("progress", mode="before")(progress_mode)
 
     @model_validator(mode="after")
     def _default_out(self) -> PlanConfig:
@@ -111,32 +134,6 @@ class PlanConfig(RunConfigBase):
             noft = "-noft" if self.foresight == "always" else ""
             self.out = f"runs/plan/{self.env}-{self.agent}-{self.world_model}{noft}"
         return self
-
-
-class TrialRecord(BaseModel):
-    """One trial of one task (one JSON line of ``trials.jsonl``)."""
-
-    task_id: str
-    task_type: str
-    difficulty: str = ""
-    trial: int
-    seed: int
-    temperature: float
-    won: bool
-    progress: float
-    final_score: float
-    steps: int
-    latency_s: float = 0.0
-
-
-def trial_seed(trial: int) -> int:
-    """Trial i samples with seed 42 + i."""
-    return BASE_SEED + trial
-
-
-def trial_temperature(trial: int, retry_temperature: float = 0.7) -> float:
-    """Temperature 0 on the first trial, ``retry_temperature`` afterwards."""
-    return 0.0 if trial == 0 else retry_temperature
 
 
 def model_family(model: str) -> str:
@@ -183,6 +180,18 @@ def select_tasks(config: PlanConfig) -> list[Any]:
     return tasks[: config.tasks] if config.tasks else tasks
 
 
+def load_programs(target: Any, files: list[str] | None, kind: str, name: str, env: str) -> Any:
+    """``target`` with the compiled states of ``files`` that were compiled for a ``kind`` (agent or world model).
+
+    Raises:
+        ValueError: a file compiled for this kind but another agent, method or environment.
+    """
+    for path in files or []:
+        if read_state_meta(path).get("kind") == kind:
+            load_compiled(target, path, kind=kind, name=name, env=env)
+    return target
+
+
 def env_options(config: PlanConfig) -> EnvOptions:
     """The environment options of a planning run."""
     return EnvOptions(simplifications=config.simplifications, alfworld_expert=config.alfworld_expert)
@@ -219,7 +228,8 @@ class PlanRun:
 
             cfg = self.config
             configure_cache(cfg.cache_mode, cfg.cache_dir) if cfg.cache_dir else configure_cache(cfg.cache_mode)
-            self._lm = make_lm(cfg.model, api_base=cfg.api_base, top_p=cfg.top_p, timeout=cfg.timeout)
+            self._lm = make_lm(cfg.model, api_base=cfg.api_base, top_p=cfg.top_p, timeout=cfg.timeout,
+                               seed=cfg.shifted_seed(cfg.seed))
         return self._lm
 
     def layout(self) -> str:
@@ -228,9 +238,13 @@ class PlanRun:
     def build_agent(self) -> Any:
         cfg = self.config
         lm = None if agent_class(cfg.agent) is ExpertPolicy else self.lm()
-        return agent_for(cfg.agent, lm, get_spec(cfg.env), layout=self.layout() if lm else "paper",
-                         expert_p=cfg.expert_p, max_tokens=cfg.agent_max_tokens,
-                         history_token_budget=cfg.history_token_budget, top_p=cfg.top_p)
+        agent = agent_for(cfg.agent, lm, get_spec(cfg.env), layout=self.layout() if lm else "paper",
+                          expert_p=cfg.expert_p, max_tokens=cfg.agent_max_tokens,
+                          history_token_budget=cfg.history_token_budget or UNCAPPED, top_p=cfg.top_p,
+                          count_tokens=token_counter(lm, cfg.token_counter or "approx"))
+        if cfg.world_model == "none" and any(read_state_meta(f).get("kind") != "agent" for f in cfg.programs or []):
+            raise ValueError("a --program compiled for a world model needs --world-model")
+        return load_programs(agent, cfg.programs, "agent", cfg.agent, cfg.env)
 
     def build_world_model(self) -> Any:
         cfg = self.config
@@ -247,13 +261,16 @@ class PlanRun:
 
             embedder = make_embedder(cfg.embedder, api_base=cfg.embedder_api_base) or make_embedder("minilm")
             data = resolve_shipped_set(cfg.rawm_data) or cfg.rawm_data  # a path, or a shipped set (alfworld-small)
-            library = build_rawm_library(load_word2world(data).trajectories, embedder)
-        settings: dict[str, Any] = {"tau": resolve_tau(cfg), "max_tokens": cfg.wm_max_tokens}
+            library = build_rawm_library(load_word2world(data).trajectories, embedder, env=cfg.env, key=cfg.rawm_key)
+        settings: dict[str, Any] = {**cfg.world_model_settings(), "tau": resolve_tau(cfg),
+                                    "max_tokens": cfg.wm_max_tokens}
         if cfg.layout:
             settings["layout"] = cfg.layout
         lm = None if method in ("oracle", "noisy-oracle") else self.lm()
-        return world_model_for(method, lm, get_spec(cfg.env), preset=cfg.preset, settings=settings, library=library,
-                               options=env_options(cfg), corruption_rate=cfg.corruption_rate)
+        world_model = world_model_for(method, lm, get_spec(cfg.env), preset=cfg.preset, settings=settings,
+                                      library=library, options=env_options(cfg), corruption_rate=cfg.corruption_rate,
+                                      seed=cfg.shifted_seed(cfg.seed))
+        return load_programs(world_model, cfg.programs, "world_model", method, cfg.env)
 
     # -- run -----------------------------------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
@@ -264,7 +281,7 @@ class PlanRun:
     def _run(self) -> dict[str, Any]:
         cfg = self.config
         self.run_dir.start(cfg, rawm_data=cfg.rawm_data, tau_file=cfg.tau_file)  # stored, or compared on resume
-        tasks = self._tasks if self._tasks is not None else select_tasks(cfg)
+        tasks = run_order(self._tasks if self._tasks is not None else select_tasks(cfg), cfg.run_seed)
         env = self._env if self._env is not None else build_env(cfg)
         agent = self._agent if self._agent is not None else self.build_agent()
         world_model = None if self._world_model is False else (
@@ -278,8 +295,8 @@ class PlanRun:
         steps_writer = FailureStreak(cfg.max_consecutive_failures, "agent steps", f"the trials done are kept in "
                                      f"{self.out}; the next run resumes after the last one").watch(steps_file)
         total = len(tasks) * cfg.trials
-        bar = tqdm(total=total, initial=done, desc=f"plan {cfg.env}/{cfg.agent}/{cfg.world_model}", unit="trial",
-                   disable=not cfg.progress, dynamic_ncols=True)
+        bar = Progress(total, f"plan {cfg.env}/{cfg.agent}/{cfg.world_model}", unit="trial", initial=done,
+                       mode=cfg.progress)
         index = 0
         try:
             for task in tasks:
@@ -297,9 +314,7 @@ class PlanRun:
                     trials.append(record)
                     index += 1
                     self.run_dir.checkpoint(world_model, {"trials_done": index})
-                    bar.update(1)
-                    bar.set_postfix(tasks=len(pm.by_task(trials)), sr=f"{pm.success_best_of_l(trials):.3f}",
-                                    refresh=False)
+                    bar.update(1, tasks=len(pm.by_task(trials)), sr=pm.success_best_of_l(trials))
         except (ReplayMissError, CorruptCacheError, ProviderError) as exc:  # nothing later can succeed
             raise RunStopped(f"stopped: {exc}; {index} trial(s) done in {self.out}; the next run resumes") from exc
         finally:
@@ -317,7 +332,8 @@ class PlanRun:
     def _run_trial(self, env: Any, agent: Any, world_model: Any, task: Any, trial: int,
                    steps_writer: JsonlWriter) -> TrialRecord:
         cfg = self.config
-        seed, temperature = trial_seed(trial), trial_temperature(trial, cfg.retry_temperature)
+        seed = cfg.shifted_seed(trial_seed(trial, cfg.seed))
+        temperature = trial_temperature(trial, cfg.retry_temperature, cfg.temperature)
         agent.set_sampling(temperature, seed)
         start = time.perf_counter()
         result, _ = run_episode(env, task.id, agent, world_model, trial=trial, max_steps=cfg.max_steps,

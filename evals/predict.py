@@ -23,15 +23,16 @@ import random
 import sys
 import time
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
-from pydantic import ConfigDict, Field, model_validator
-from tqdm import tqdm
+from pydantic import ConfigDict, Field, field_validator, model_validator
 
-from worldevolver.evals.components import RunConfigBase, build_rawm_library, make_embedder, world_model_for
+from worldevolver.evals.components import WorldModelOptions, build_rawm_library, make_embedder, world_model_for
 from worldevolver.evals.datasets.word2world import Trajectory, TransitionStep, load_word2world
+from worldevolver.evals.dspy_bridge import load_compiled
 from worldevolver.evals.envs.registry import get_spec, list_envs, resolve_shipped_set
 from worldevolver.evals.metrics import exact_match
+from worldevolver.evals.progress import PROGRESS_HELP, Progress, ProgressMode, progress_mode
 from worldevolver.evals.records import TransitionRecord, counts_as_failure
 from worldevolver.evals.runs import FailureStreak, RunDir, RunStopped
 from worldevolver.evals.summary import summarize
@@ -49,10 +50,16 @@ def resolve_data(data: str) -> str:
     return resolve_shipped_set(data) or data
 
 
-class PredictConfig(RunConfigBase):
-    """Settings of one prediction run (also written into its summary); ``worldevolver predict``'s options."""
+class PredictConfig(WorldModelOptions):
+    """Settings of one prediction run (also written into its summary); ``worldevolver predict``'s options.
+
+    The world-model options (k_ME, k_MS, h, budgets, embedder, RAWM-φ key, run seed) are
+    :class:`~worldevolver.evals.components.WorldModelOptions`, shared with ``plan``. ``temperature``,
+    ``top_p`` and ``seed`` set the world model's sampling (default: the paper's 0, 0.5, 42).
+    """
 
     model_config = ConfigDict(extra="forbid")
+    preset_fields: ClassVar[dict[str, str]] = {"max_tokens": "max_tokens"}
 
     data: str = Field(description="a Word2World JSON file, or a shipped set: alfworld-small, scienceworld-small")
     env: Annotated[str, Cli(choices=list_envs)] = Field(
@@ -66,27 +73,25 @@ class PredictConfig(RunConfigBase):
                             "paper: the paper's layout, LLM factorizer and critic")
     layout: Literal["paper", "completion", "chat", "json"] | None = Field(
         None, description="override the preset's prompt layout")
-    k_episodic: int = Field(5, description="k_ME, retrieved transitions (paper: 5)")
-    k_semantic: int = Field(1, description="k_MS, mismatches per critic batch (paper: 1)")
     tau: float | None = Field(None, description="selective-foresight threshold (recorded only)")
-    history_turns: int = Field(0, description="h, past turns shown (paper: 0)")
     order_seed: int | None = Field(None, description="shuffle trajectories with this seed")
     reset: Literal["none", "trajectory"] = Field(
         "none", description="trajectory: clear memories before each trajectory (the reset control)")
     limit: int | None = Field(None, ge=1, description="evaluate at most N transitions")
-    max_tokens: int = lm_option("max_tokens", 160)
-    card_state_words: int | None = Field(
-        None, description="words kept of each retrieved card's state (default: fast 12, paper whole)")
+    max_tokens: int | None = Field(None, ge=1, description="the world model's completion budget per prediction "
+                                                            "(default: paper 512, fast 160)")
+    temperature: float = lm_option("temperature")
+    top_p: float = lm_option("top_p")
+    seed: int = lm_option("seed")
     out: str | None = Field(None, description="run folder (default runs/predict/<env>-<method>)")
     memory: str | None = Field(None, description="folder with episodic.json / semantic.json to start from")
+    program: str | None = Field(
+        None, description="a compiled DSPy JSON state (worldevolver optimize) loaded into the world model: its "
+                          "demos and instructions; the memories still start empty (or from --memory) and evolve")
     cache_mode: CacheMode = lm_option("cache_mode")
     cache_dir: str | None = lm_option("cache_dir")
-    embedder: str | None = Field(
-        "minilm", description="cosine metric and RAWM-phi embeddings: minilm (offline), none, or a litellm "
-                              "embedding model (openai/..., hosted_vllm/...)")
-    embedder_api_base: str | None = Field(
-        None, description="endpoint of a self-hosted embedding server (with a litellm --embedder)")
-    progress: bool = Field(True, description="show the progress bar")
+    progress: ProgressMode = Field("auto", description=PROGRESS_HELP)
+    coerce_progress = field_validator("progress", mode="before")(progress_mode)
 
     @model_validator(mode="after")
     def _default_out(self) -> PredictConfig:
@@ -103,6 +108,14 @@ def ordered_trajectories(trajectories: list[Trajectory], order_seed: int | None)
     return order
 
 
+def run_order_seed(order_seed: int | None, run_seed: int) -> int | None:
+    """The deployment-order seed of run ``run_seed``: ``order_seed`` (file order when None) for run 0,
+    shifted by the run seed otherwise (run r > 0 of a file-order run: a shuffle seeded r)."""
+    if run_seed == 0:
+        return order_seed
+    return (order_seed or 0) + run_seed
+
+
 def query_of(step: TransitionStep) -> Query:
     """The world model's view of a step (the privileged section was stripped by the loader)."""
     return Query(goal=step.task, observation=step.observation, action=step.action,
@@ -114,7 +127,8 @@ def record_of(index: int, step: TransitionStep, foresight: Foresight, report: Up
     """Score one prediction and pack everything logged about it."""
     grounding = foresight.grounding
     return TransitionRecord(
-        index=index, trajectory_id=step.trajectory_id, step=step.step, task_type=step.task_type, action=step.action,
+        index=index, trajectory_id=step.trajectory_id, step=step.step, task_type=step.task_type, goal=step.task,
+        action=step.action,
         prediction=foresight.prediction, gold=step.next_observation,
         exact_match=exact_match(foresight.prediction, step.next_observation),
         token_f1=token_f1(foresight.prediction, step.next_observation),
@@ -122,8 +136,9 @@ def record_of(index: int, step: TransitionStep, foresight: Foresight, report: Up
         confidence_source=foresight.confidence_source, visible=foresight.visible, usage=foresight.usage,
         update_usage=report.usage, retrieval_ms=grounding.retrieval_ms, retrieved=grounding.retrieved[:1],
         retrieved_next=grounding.retrieved_next[:1], rule_keys=grounding.rule_keys, mismatch=report.mismatch,
+        factorization_failed=report.factorization_failed,
         critic_ran=report.critic_ran, failed=foresight.failed, failure=foresight.failure,
-        update_failures=report.failures, extra=foresight.extra)
+        update_failures=report.failures, budget_hits=foresight.budget_hits, extra=foresight.extra)
 
 
 class PredictRun:
@@ -149,19 +164,21 @@ class PredictRun:
         cfg = self.config
         cfg.announce_preset()
         configure_cache(cfg.cache_mode, cfg.cache_dir) if cfg.cache_dir else configure_cache(cfg.cache_mode)
-        lm = make_lm(cfg.model, api_base=cfg.api_base, max_tokens=cfg.max_tokens, timeout=cfg.timeout)
+        lm = make_lm(cfg.model, api_base=cfg.api_base, max_tokens=cfg.max_tokens, timeout=cfg.timeout,
+                     temperature=cfg.temperature, top_p=cfg.top_p, seed=cfg.shifted_seed(cfg.seed))
         library = None
         if cfg.method == "rawm-phi":  # RAWM-φ always needs an embedding space, even when cosine is off
             embedder = make_embedder(cfg.embedder, api_base=cfg.embedder_api_base)
-            library = build_rawm_library(trajectories, embedder or make_embedder("minilm"))
-        settings = {"k_episodic": cfg.k_episodic, "k_semantic": cfg.k_semantic, "tau": cfg.tau,
-                    "history_turns": cfg.history_turns, "max_tokens": cfg.max_tokens}
+            library = build_rawm_library(trajectories, embedder or make_embedder("minilm"), env=cfg.env,
+                                         key=cfg.rawm_key)
+        settings = {**cfg.world_model_settings(), "tau": cfg.tau, "max_tokens": cfg.max_tokens}
         if cfg.layout:
             settings["layout"] = cfg.layout
-        if cfg.card_state_words is not None:
-            settings["card_state_words"] = cfg.card_state_words
-        return world_model_for(cfg.method, lm, get_spec(cfg.env), preset=cfg.preset, settings=settings,
-                               library=library)
+        program = world_model_for(cfg.method, lm, get_spec(cfg.env), preset=cfg.preset, settings=settings,
+                                  library=library)
+        if cfg.program:
+            load_compiled(program, cfg.program, kind="world_model", name=cfg.method, env=cfg.env)
+        return program
 
     def run(self) -> dict[str, Any]:
         """Run (or resume) to the end and write ``summary.json``; returns the summary (the folder locked)."""
@@ -178,7 +195,7 @@ class PredictRun:
                   f"{loaded.skipped[:3]}", file=sys.stderr)
         if loaded.n_steps == 0:
             raise ValueError(f"{cfg.data} holds no transitions ({len(loaded.trajectories)} trajectories without steps)")
-        trajectories = ordered_trajectories(loaded.trajectories, cfg.order_seed)
+        trajectories = ordered_trajectories(loaded.trajectories, run_order_seed(cfg.order_seed, cfg.run_seed))
 
         # Resume from the last checkpoint (identity, records and memories verified), or start the run.
         self.run_dir.start(cfg, data=resolve_data(cfg.data), memory=cfg.memory)
@@ -193,8 +210,7 @@ class PredictRun:
         total = sum(len(t) for t in trajectories)
         if cfg.limit is not None:
             total = min(total, cfg.limit)
-        bar = tqdm(total=total, initial=len(records), desc=f"predict {cfg.method}", unit="tr",
-                   disable=not cfg.progress, dynamic_ncols=True)
+        bar = Progress(total, f"predict {cfg.method}", unit="tr", initial=len(records), mode=cfg.progress)
         em_sum = sum(r.exact_match for r in records)
         index = len(records)
         try:
@@ -206,7 +222,7 @@ class PredictRun:
                 if cfg.reset == "trajectory":
                     program.reset()
                 complete = True
-                for step in trajectory.steps():
+                for step in trajectory.steps(cfg.env):
                     if index >= total:
                         complete = False
                         break
@@ -219,8 +235,7 @@ class PredictRun:
                     streak.add(counts_as_failure(record), record.failure)
                     index += 1
                     em_sum += record.exact_match
-                    bar.update(1)
-                    bar.set_postfix(em=f"{em_sum / index:.3f}", refresh=False)
+                    bar.update(1, em=em_sum / index)
                 if complete:  # a trajectory cut by --limit is redone in full on the next run
                     self.run_dir.checkpoint(program, {"n_records": len(records), "trajectories_done": t_index + 1})
         except (ReplayMissError, CorruptCacheError, ProviderError) as exc:  # nothing later can succeed

@@ -21,6 +21,7 @@ class TransitionRecord(BaseModel):
     trajectory_id: str
     step: int
     task_type: str = ""
+    goal: str = Field("", description="the task goal the agent was after (the world model's \"Task goal:\")")
     action: str
     prediction: str
     gold: str
@@ -37,10 +38,12 @@ class TransitionRecord(BaseModel):
     retrieved_next: list[str] = Field(default_factory=list)
     rule_keys: list[str] = Field(default_factory=list)
     mismatch: bool | None = None
+    factorization_failed: bool = Field(False, description="g failed; the match fell back to normalised strings")
     critic_ran: bool = False
     failed: bool = False
     failure: str | None = None
     update_failures: list[str] = Field(default_factory=list)
+    budget_hits: list[str] = Field(default_factory=list, description="budgets the prediction's prompt or reply hit")
     extra: dict[str, Any] = Field(default_factory=dict)
 
 

@@ -1,10 +1,11 @@
 """``worldevolver report``: paper-style tables and PNG plots for prediction and planning runs.
 
-A run folder holds ``summary.json``; its ``type`` field (``predict``, ``plan`` or ``sweep``) decides
-which schema it is read with (:class:`~worldevolver.evals.summary.PredictSummary`,
-:class:`~worldevolver.evals.plan_metrics.PlanSummary`, :class:`~worldevolver.evals.summary.SweepSummary`)
-and which table it joins. Tables are printed as Markdown; plots are written next to the first
-run folder (or to ``--plots DIR``).
+A run folder holds ``summary.json``; its ``type`` field (``predict``, ``plan``, ``sweep`` or
+``oracle-study``) decides which schema it is read with
+(:class:`~worldevolver.evals.summary.PredictSummary`, :class:`~worldevolver.evals.plan_metrics.PlanSummary`,
+:class:`~worldevolver.evals.summary.SweepSummary`,
+:class:`~worldevolver.evals.oracle_study_metrics.OracleStudySummary`) and which table it joins. Tables are
+printed as Markdown; plots are written next to the first run folder (or to ``--plots DIR``).
 """
 
 from __future__ import annotations
@@ -16,10 +17,13 @@ from typing import Annotated, Any
 
 from pydantic import Field, TypeAdapter, ValidationError
 
+from worldevolver.evals.figures import k_sweep_delta, reliability_diagram
+from worldevolver.evals.oracle_study_metrics import OracleStudySummary, oracle_study_table, plot_oracle_study
 from worldevolver.evals.plan_metrics import PlanSummary
+from worldevolver.evals.records import read_jsonl
 from worldevolver.evals.summary import PredictSummary, SweepRow, SweepSummary
 
-Summary = PredictSummary | PlanSummary | SweepSummary
+Summary = PredictSummary | PlanSummary | SweepSummary | OracleStudySummary
 _SUMMARY: TypeAdapter[Summary] = TypeAdapter(Annotated[Summary, Field(discriminator="type")])
 
 
@@ -134,7 +138,7 @@ def plot_prediction(summaries: Sequence[PredictSummary], out_dir: Path) -> list[
         ems = [row.exact_match for row in s.trajectory_em_in_order]
         if ems:
             running = [sum(ems[: i + 1]) / (i + 1) for i in range(len(ems))]
-            ax.plot(range(1, len(ems) + 1), running, label=_label(s))
+            ax.plot(range(1, len(ems) + 1), running, marker="o", markersize=3, label=_label(s))
     ax.set_xlabel("trajectory (deployment order)")
     ax.set_ylabel("running mean EM")
     ax.set_title("Trajectory-level exact match along deployment order")
@@ -238,12 +242,21 @@ def render_report(folders: Sequence[str], plots_dir: str | None = None) -> tuple
         parts += ["## World-model prediction", prediction_table(predict), "", "## Calibration",
                   calibration_table(predict)]
         paths += plot_prediction(predict, out(PredictSummary))
+        runs = [(_label(s), read_jsonl(folder / "transitions.jsonl")[0][: s.n]) for folder, s in loaded
+                if isinstance(s, PredictSummary)]
+        reliability = reliability_diagram(runs, out(PredictSummary) / "reliability.png")
+        paths += [reliability] if reliability else []
     if plan:
         parts += ["", "## Agent planning", planning_table(plan)]
         paths.append(plot_best_of_l(plan, out(PlanSummary)))
+    studies = [s for _, s in loaded if isinstance(s, OracleStudySummary)]
+    if studies:
+        parts += ["", "## Oracle study (action accuracy vs teacher actions)", oracle_study_table(studies)]
+        paths.append(plot_oracle_study(studies, out(OracleStudySummary) / "oracle_study.png"))
     for folder, sweep in loaded:
         if isinstance(sweep, SweepSummary):
             parts += ["", "## Sweep", sweep.table]
             path = plot_sweep(sweep.rows, Path(plots_dir) if plots_dir else folder)
-            paths += [path] if path else []
+            delta = k_sweep_delta(sweep.rows, (Path(plots_dir) if plots_dir else folder) / "k_sweep_delta.png")
+            paths += [p for p in (path, delta) if p]
     return "\n".join(parts), paths

@@ -7,14 +7,15 @@ file's content, key for key); :class:`SweepSummary` is that of a sweep folder.
 from __future__ import annotations
 
 from collections import OrderedDict, defaultdict
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any, Literal
 
-from pydantic import BaseModel, model_serializer
+from pydantic import BaseModel, Field, model_serializer
 
 from worldevolver.evals.metrics import c_index, cosine_similarities, ece_f1, micro_f1, retention_curve, safe_mean
 from worldevolver.evals.records import TransitionRecord
 from worldevolver.lm.usage import Usage
+from worldevolver.programs.base import BUDGETS
 from worldevolver.text import normalize
 
 
@@ -73,6 +74,9 @@ class PredictCost(BaseModel):
     ``cost_usd`` sums every record's ``usage.cost_usd`` and ``update_usage.cost_usd`` (litellm's bundled
     price table): 0.0 on the embedded model, None when any call's price is unknown. Summaries written
     before cost was kept have neither key, and read back and dump without them.
+    ``reused_prompt_share``: the share of prompt tokens (prediction and update calls) the provider
+    served from its prompt cache (the embedded model: the KV-cache prefix kept from the previous
+    call); None without prompt tokens; absent from summaries written before it was kept.
     """
 
     seconds_per_transition: float | None
@@ -86,10 +90,11 @@ class PredictCost(BaseModel):
     retrieval_ms_per_call: float | None
     cost_usd: float | None = None
     cost_usd_per_transition: float | None = None
+    reused_prompt_share: float | None = None
 
     @model_serializer(mode="wrap")
     def _omit_unset_cost(self, handler: Any) -> dict[str, Any]:
-        return omit_unset(self, handler(self), ("cost_usd", "cost_usd_per_transition"))
+        return omit_unset(self, handler(self), ("cost_usd", "cost_usd_per_transition", "reused_prompt_share"))
 
 
 def omit_unset(model: BaseModel, data: dict[str, Any], keys: Sequence[str]) -> dict[str, Any]:
@@ -108,9 +113,16 @@ class Failures(BaseModel):
 
 
 class MemoryActivity(BaseModel):
+    """Memory-update counts; ``factorization_failures``: steps whose g failed (decided on normalised strings)."""
+
     critic_runs: int
     mismatches: int
     steps_with_rules_shown: int
+    factorization_failures: int = 0
+
+    @model_serializer(mode="wrap")
+    def _omit_unset_failures(self, handler: Any) -> dict[str, Any]:  # summaries written before g failures counted
+        return omit_unset(self, handler(self), ("factorization_failures",))
 
 
 class PredictSummary(BaseModel):
@@ -139,6 +151,7 @@ class PredictSummary(BaseModel):
     cost: PredictCost
     failures: Failures
     memory: MemoryActivity
+    budget_hits: dict[str, int] = Field(default_factory=dict, description="prompts (or replies) that hit each budget")
     summary_seconds: float | None = None
 
     @model_serializer(mode="wrap")
@@ -147,7 +160,7 @@ class PredictSummary(BaseModel):
         for key in ("cosine_similarity", "summary_seconds"):
             if data.get(key) is None:
                 data.pop(key, None)
-        return data
+        return omit_unset(self, data, ("budget_hits",))  # summaries written before budgets were counted
 
 
 class SweepRow(BaseModel):
@@ -184,6 +197,19 @@ def top1_retrieval_accuracy(records: Sequence[TransitionRecord]) -> RetrievalAcc
     hits = sum(normalize(r.retrieved_next[0]) == normalize(r.gold) for r in with_hits)
     return RetrievalAccuracy(n_retrieved=len(with_hits), accuracy=hits / len(with_hits) if with_hits else None,
                              accuracy_over_all=hits / len(records) if records else None)
+
+
+def count_budget_hits(hits: Iterable[str]) -> dict[str, int]:
+    """How many prompts or replies hit each budget (every name of :data:`BUDGETS`, 0 when never hit)."""
+    counts = dict.fromkeys(BUDGETS, 0)
+    for name in hits:
+        counts[name] = counts.get(name, 0) + 1
+    return counts
+
+
+def _reused_share(usage: Sequence[Usage]) -> float | None:
+    prompt = sum(u.prompt_tokens for u in usage)
+    return sum(u.cached_prompt_tokens for u in usage) / prompt if prompt else None
 
 
 def summarize(records: Sequence[TransitionRecord], run: dict[str, Any], embedder: Any = None) -> PredictSummary:
@@ -242,12 +268,15 @@ def summarize(records: Sequence[TransitionRecord], run: dict[str, Any], embedder
             completion_tokens_per_transition=safe_mean(u.completion_tokens for u in total),
             peak_prompt_tokens_per_call=max((u.prompt_tokens for u in usage), default=0),
             retrieval_ms_per_call=safe_mean(retrieval), cost_usd=cost_usd,
-            cost_usd_per_transition=cost_usd / n if cost_usd is not None and n else None),
+            cost_usd_per_transition=cost_usd / n if cost_usd is not None and n else None,
+            reused_prompt_share=_reused_share(total)),
         failures=Failures(n=sum(r.failed for r in records),
                           examples=[r.failure for r in records if r.failed][:5],
                           update_failures=sum(bool(r.update_failures) for r in records),
                           update_examples=[f for r in records for f in r.update_failures][:5]),
         memory=MemoryActivity(critic_runs=sum(r.critic_ran for r in records),
                               mismatches=sum(bool(r.mismatch) for r in records),
-                              steps_with_rules_shown=sum(bool(r.rule_keys) for r in records)),
+                              steps_with_rules_shown=sum(bool(r.rule_keys) for r in records),
+                              factorization_failures=sum(r.factorization_failed for r in records)),
+        budget_hits=count_budget_hits(hit for r in records for hit in r.budget_hits),
     )

@@ -12,15 +12,17 @@ environment under ``evals/envs/``), in-context examples from real expert runs of
 games (injected as ``demos``; demonstrations show ``Action:`` /
 ``Observation:`` turns, no thoughts, because the expert has none), and the interaction so
 far. History truncation: the first observation (room and task) is always kept; the most
-recent turns are kept while their approximate size (whitespace words × 1.3) fits
-``history_token_budget`` (default 2,000); older turns are dropped oldest first and a line
-``[... N earlier turns omitted ...]`` marks the cut. Demonstrations are capped the same
-way by ``demo_token_budget`` (default 1,500): whole demos first, then a demo's tail steps.
+recent turns are kept while their size (``count_tokens``: whitespace words × 1.3 by default,
+or the backbone's tokenizer) fits ``history_token_budget`` (default 2,000); older turns are
+dropped oldest first and a line ``[... N earlier turns omitted ...]`` marks the cut.
+Demonstrations are capped the same way by ``demo_token_budget`` (default 1,500): whole demos
+first, then a demo's tail steps. Every decision names the budgets its call hit (``budget_hits``).
 """
 
 from __future__ import annotations
 
 import random
+from collections.abc import Callable
 from typing import Any, ClassVar
 
 import dspy
@@ -84,6 +86,7 @@ class AgentDecision(BaseModel):
     failed: bool = False
     failure: str | None = None
     usage: Usage = Field(default_factory=Usage)
+    budget_hits: list[str] = Field(default_factory=list, description="budgets this call's prompt or reply hit")
 
 
 class Agent(dspy.Module):
@@ -124,22 +127,24 @@ def render_demo(demo: dict[str, Any], max_steps: int | None = None) -> str:
     return "\n".join(lines)
 
 
-def select_demos(demos: list[dict[str, Any]], task_type: str, n: int, budget: int) -> str:
-    """Up to ``n`` demos, same task type first, within ``budget`` approximate tokens."""
+def select_demos(demos: list[dict[str, Any]], task_type: str, n: int, budget: int,
+                 count: Callable[[str], int] = approx_tokens) -> tuple[str, bool]:
+    """Up to ``n`` demos, same task type first, within ``budget`` tokens, and whether the budget cut one."""
     ranked = sorted(demos, key=lambda d: d.get("task_type") != task_type)
     parts: list[str] = []
-    used = 0
+    used, cut = 0, False
     for demo in ranked[:n]:
         steps = len(demo["steps"])
         text = render_demo(demo)
-        while steps > 1 and used + approx_tokens(text) > budget:
-            steps -= 1
+        while steps > 1 and used + count(text) > budget:
+            steps, cut = steps - 1, True
             text = render_demo(demo, steps)
-        if parts and used + approx_tokens(text) > budget:
+        if parts and used + count(text) > budget:
+            cut = True
             break
         parts.append(text)
-        used += approx_tokens(text)
-    return "\n\n".join(parts)
+        used += count(text)
+    return "\n\n".join(parts), cut
 
 
 def render_turn(turn: Turn, rationale_label: str | None) -> str:
@@ -153,22 +158,28 @@ def render_turn(turn: Turn, rationale_label: str | None) -> str:
 
 
 def render_trajectory(view: AgentView, foresight: str | None, budget: int,
-                      rationale_label: str | None = None) -> str:
+                      rationale_label: str | None = None, count: Callable[[str], int] = approx_tokens) -> str:
     """The interaction so far, newest turns kept within ``budget``, ending with the foresight line if any."""
+    return fit_trajectory(view, foresight, budget, rationale_label, count)[0]
+
+
+def fit_trajectory(view: AgentView, foresight: str | None, budget: int, rationale_label: str | None = None,
+                   count: Callable[[str], int] = approx_tokens) -> tuple[str, int]:
+    """:func:`render_trajectory` and the number of turns the budget omitted."""
     head = f"Observation: {view.initial_observation}"
     tail = [foresight] if foresight else []
-    used = approx_tokens(head) + sum(approx_tokens(t) for t in tail)
+    used = count(head) + sum(count(t) for t in tail)
     kept: list[str] = []
     for turn in reversed(view.turns):
         text = render_turn(turn, rationale_label)
-        cost = approx_tokens(text)
+        cost = count(text)
         if kept and used + cost > budget:
             break
         kept.append(text)
         used += cost
     omitted = len(view.turns) - len(kept)
     parts = [head, *([OMITTED_TEMPLATE.format(n=omitted)] if omitted else []), *reversed(kept), *tail]
-    return "\n".join(parts)
+    return "\n".join(parts), omitted
 
 
 # ---- LLM agents --------------------------------------------------------------------------------------------------
@@ -187,6 +198,7 @@ class LLMAgent(Agent):
         demo_token_budget: approximate token cap of the demonstrations.
         max_tokens: completion budget of one policy call.
         top_p: nucleus mass (paper: 0.5).
+        count_tokens: the budgets' token counter (default: words × 1.3; see ``worldevolver.lm.tokens``).
     """
 
     style: ClassVar[str] = "react"
@@ -194,31 +206,37 @@ class LLMAgent(Agent):
 
     def __init__(self, lm: Any = None, *, instructions: str, demos: list[dict[str, Any]], layout: str = "paper",
                  n_demos: int = 1, history_token_budget: int = 2000, demo_token_budget: int = 1500,
-                 max_tokens: int = 128, top_p: float = 0.5):
+                 max_tokens: int = 128, top_p: float = 0.5, count_tokens: Callable[[str], int] = approx_tokens):
         super().__init__()
         self.lm = lm
         self.layout = layout
         self.signature = agent_signature(self.style, instructions)
         self.predictor = dspy.Predict(self.signature)
         self.adapter = get_agent_adapter(layout)
-        self.demos = demos
-        self.n_demos = n_demos
-        self.history_token_budget = history_token_budget
-        self.demo_token_budget = demo_token_budget
-        self.max_tokens = max_tokens
-        self.top_p = top_p
+        self.demos, self.n_demos = demos, n_demos
+        self.history_token_budget, self.demo_token_budget = history_token_budget, demo_token_budget
+        self.max_tokens, self.top_p = max_tokens, top_p
         self.rationale_field = "reflection" if self.style == "reflact" else "thought"
-        self.examples = ""
+        self.count_tokens = count_tokens
+        self.examples, self.demos_cut, self.history_cut = "", False, False
 
     def begin(self, view: AgentView) -> None:
         """Pick the demonstrations for this episode's task type, once."""
-        self.examples = select_demos(self.demos, view.task_type, self.n_demos, self.demo_token_budget)
+        self.examples, self.demos_cut = select_demos(self.demos, view.task_type, self.n_demos, self.demo_token_budget,
+                                                  self.count_tokens)
 
     def inputs(self, view: AgentView, foresight: str | None) -> dict[str, str]:
         """The signature inputs for ``view`` (and the foresight line, on the second call)."""
         label = self.rationale_label if self.layout == "paper" else None
-        return {"examples": self.examples, "goal": view.goal,
-                "trajectory": render_trajectory(view, foresight, self.history_token_budget, label)}
+        trajectory, omitted = fit_trajectory(view, foresight, self.history_token_budget, label, self.count_tokens)
+        self.history_cut = omitted > 0
+        return {"examples": self.examples, "goal": view.goal, "trajectory": trajectory}
+
+    def _budget_hits(self, usage: Usage) -> list[str]:
+        """The budgets the last call hit (its prompt's demos and history, its reply's ``max_tokens``)."""
+        flags = {"demo_token_budget": self.demos_cut, "history_token_budget": self.history_cut,
+                 "agent_max_tokens": usage.completion_tokens >= self.max_tokens}
+        return [name for name, hit in flags.items() if hit]
 
     def propose(self, view: AgentView) -> AgentDecision:
         return self._decide(view, None)
@@ -238,14 +256,16 @@ class LLMAgent(Agent):
                 raise
             except Exception as exc:  # provider error or empty reply: a recorded failure step
                 pred, failure = None, exc
+        hits = self._budget_hits(meter.usage)
         if pred is None:
             return AgentDecision(action="", failed=True, failure=f"{type(failure).__name__}: {failure}"[:500],
                                  raw_reply=str(getattr(failure, "lm_response", "") or "")[:2000],
-                                 usage=meter.usage.model_copy(update={"llm_calls": 1}))
+                                 usage=meter.usage.model_copy(update={"llm_calls": 1}), budget_hits=hits)
         action = (pred.get("action") or "").strip()
         return AgentDecision(action=action, rationale=str(pred.get(self.rationale_field) or ""),
                              raw_reply=str(pred.get("raw_reply") or "")[:2000], failed=not action,
-                             failure=None if action else "unparsable reply: no action found", usage=meter.usage)
+                             failure=None if action else "unparsable reply: no action found", usage=meter.usage,
+                             budget_hits=hits)
 
 
 class ReActAgent(LLMAgent):

@@ -23,6 +23,9 @@ from worldevolver.lm.replay import FATAL_ERRORS
 from worldevolver.lm.usage import Usage
 
 Layout = Literal["paper", "completion", "chat", "json"]
+BUDGETS: tuple[str, ...] = ("wm_max_tokens", "retrieved_token_budget", "rules_token_budget", "wm_history_token_budget",
+                            "agent_max_tokens", "history_token_budget", "demo_token_budget")
+"""Every budget a prompt or a reply can hit, as counted in the summaries (``budget_hits``)."""
 
 
 def is_local(lm: Any) -> bool:
@@ -41,12 +44,22 @@ class WorldModelConfig(BaseModel):
     tau: float | None = Field(None, description="selective-foresight threshold; none: always visible")
     layout: Layout = Field("paper", description="prompt layout (paper templates or the base-model completion form)")
     history_turns: int = Field(0, ge=0, description="h, past (observation, action) turns shown (paper: 0)")
-    history_token_budget: int = Field(600, description="approximate token cap of that history, oldest dropped first")
-    rules_token_budget: int = Field(400, description="approximate token cap of the rules block")
-    retrieved_token_budget: int = Field(1500, description="approximate token cap of the retrieved cards")
+    history_token_budget: int = Field(600, description="token cap of that history, oldest dropped first")
+    rules_token_budget: int | None = Field(400, description="token cap of the rules block (none: every visible rule)")
+    rules_overflow: Literal["skip", "stop"] = Field(
+        "skip", description="a rule that does not fit the cap: skip it and try the next (the authors' code) or stop")
+    retrieved_token_budget: int | None = Field(
+        1500, description="token cap of the retrieved cards, lowest-ranked dropped first (none: all k_ME)")
+    token_counter: Literal["approx", "backbone"] = Field(
+        "approx", description="how budgets count: words x 1.3, or the backbone's tokenizer (worldevolver.lm.tokens)")
+    paragraph_stop: bool = Field(True, description="paper layout: stop a prediction at the first blank line")
     card_state_words: int | None = Field(
         None, ge=0, description="words kept of each retrieved card's state (none: the whole state)")
-    max_tokens: int = Field(160, description="completion budget of one prediction")
+    card_observation_words: int | None = Field(
+        None, ge=0, description="words kept of each retrieved card's next observation (none: the whole reply)")
+    memo_min_agree: int = Field(
+        2, ge=1, description="worldevolver-memo: exact-action records that must agree to answer from memory")
+    max_tokens: int = Field(160, ge=1, description="completion budget of one prediction")
     fallback_samples: int = Field(
         2, ge=0, description="samples for agreement confidence when the backend returns no log-probs")
     fallback_temperature: float = Field(0.7, description="their temperature")
@@ -75,11 +88,13 @@ class Grounding(BaseModel):
     retrieved: list[str] = Field(default_factory=list, description="provenance ids of the retrieved transitions")
     retrieved_next: list[str] = Field(default_factory=list, description="their next observations, top first")
     retrieval_ms: float = 0.0
+    budget_hits: list[str] = Field(default_factory=list, description="the budgets that cut this context")
 
     def __add__(self, other: Grounding) -> Grounding:
         return Grounding(rule_keys=self.rule_keys + other.rule_keys, retrieved=self.retrieved + other.retrieved,
                          retrieved_next=self.retrieved_next + other.retrieved_next,
-                         retrieval_ms=self.retrieval_ms + other.retrieval_ms)
+                         retrieval_ms=self.retrieval_ms + other.retrieval_ms,
+                         budget_hits=self.budget_hits + other.budget_hits)
 
 
 class Foresight(BaseModel):
@@ -95,6 +110,8 @@ class Foresight(BaseModel):
     usage: Usage = Field(default_factory=Usage)
     failed: bool = False
     failure: str | None = None
+    budget_hits: list[str] = Field(default_factory=list, description="budgets this prediction's prompt or reply hit "
+                                                                      "(names: BUDGETS)")
     extra: dict[str, Any] = Field(default_factory=dict)
 
 
@@ -103,6 +120,7 @@ class UpdateReport(BaseModel):
 
     usage: Usage = Field(default_factory=Usage)
     mismatch: bool | None = None
+    factorization_failed: bool = Field(False, description="g failed: the match was decided on normalised strings")
     critic_ran: bool = False
     rules_created: list[str] = Field(default_factory=list)
     failures: list[str] = Field(default_factory=list)
@@ -110,6 +128,7 @@ class UpdateReport(BaseModel):
     def __add__(self, other: UpdateReport) -> UpdateReport:
         return UpdateReport(usage=self.usage + other.usage,
                             mismatch=other.mismatch if other.mismatch is not None else self.mismatch,
+                            factorization_failed=self.factorization_failed or other.factorization_failed,
                             critic_ran=self.critic_ran or other.critic_ran,
                             rules_created=self.rules_created + other.rules_created,
                             failures=self.failures + other.failures)

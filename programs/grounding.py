@@ -14,39 +14,53 @@ part                   field        what it shows / learns
 =====================  ===========  ==================================================================
 
 Card order in the completion layout: lowest-ranked first, best match last (closest to the
-query). Cards beyond ``retrieved_token_budget`` (approximate tokens) are dropped lowest-ranked
-first; history beyond ``history_token_budget`` is dropped oldest first.
+query). Cards beyond ``retrieved_token_budget`` are dropped lowest-ranked first (None: no cap);
+history beyond ``history_token_budget`` is dropped oldest first; rules beyond
+``rules_token_budget`` are skipped (or end the list, ``rules_overflow="stop"``). Tokens are
+counted by the config's ``token_counter`` (:func:`worldevolver.lm.tokens.token_counter`); a
+context a budget cut names it in ``Grounding.budget_hits``.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from worldevolver.lm.usage import measure_usage
 from worldevolver.memory.episodic import EpisodicMemory, Provenance, Retrieved, Transition, render_cards
-from worldevolver.memory.factorizers import Factorizer
+from worldevolver.memory.factorizers import Factorizer, compare_factorized
 from worldevolver.memory.rawm_library import RAWMLibrary, exclude_from_step
 from worldevolver.memory.semantic import Mismatch, SemanticMemory
 from worldevolver.programs.base import Foresight, Grounding, Query, UpdateReport, WorldModelConfig
 from worldevolver.text import approx_tokens
 
+Counter = Callable[[str], int]
 
-def render_history(history: list[tuple[str, str]], turns: int, budget: int) -> str:
-    """The last ``turns`` (observation, action) pairs, oldest dropped first to fit ``budget``."""
+
+def fit_history(history: list[tuple[str, str]], turns: int, budget: int | None,
+                count: Counter = approx_tokens) -> tuple[str, bool]:
+    """The last ``turns`` (observation, action) pairs, oldest dropped first to fit ``budget``, and whether it cut."""
     if turns <= 0 or not history:
-        return ""
+        return "", False
     chosen: list[str] = []
     used = 0
-    for observation, action in reversed(history[-turns:]):
+    wanted = history[-turns:]
+    for observation, action in reversed(wanted):
         line = f"Observation: {observation}\nAction: {action}"
-        cost = approx_tokens(line)
-        if chosen and used + cost > budget:
+        cost = count(line)
+        if chosen and budget is not None and used + cost > budget:
             break
         chosen.append(line)
         used += cost
-    return "\n".join(reversed(chosen))
+    return "\n".join(reversed(chosen)), len(chosen) < len(wanted)
+
+
+def render_history(history: list[tuple[str, str]], turns: int, budget: int | None,
+                   count: Counter = approx_tokens) -> str:
+    """The last ``turns`` (observation, action) pairs, oldest dropped first to fit ``budget``."""
+    return fit_history(history, turns, budget, count)[0]
 
 
 def trim_words(text: str, words: int | None) -> str:
@@ -57,13 +71,14 @@ def trim_words(text: str, words: int | None) -> str:
     return text if len(parts) <= words else " ".join(parts[:words]) + " …"
 
 
-def fit_cards(cards: list[tuple[str, str, str]], budget: int) -> list[tuple[str, str, str]]:
-    """Keep the best-ranked cards (input order) whose total approximate size fits ``budget``."""
+def fit_cards(cards: list[tuple[str, str, str]], budget: int | None,
+              count: Counter = approx_tokens) -> list[tuple[str, str, str]]:
+    """Keep the best-ranked cards (input order) whose total size fits ``budget`` (None: all)."""
     kept: list[tuple[str, str, str]] = []
     used = 0
     for card in cards:
-        cost = approx_tokens(" ".join(card))
-        if kept and used + cost > budget:
+        cost = count(" ".join(card))
+        if kept and budget is not None and used + cost > budget:
             break
         kept.append(card)
         used += cost
@@ -92,9 +107,10 @@ class EpisodicGrounder:
     field = "retrieved"
     memory_name = "episodic"
 
-    def __init__(self, memory: EpisodicMemory, config: WorldModelConfig):
+    def __init__(self, memory: EpisodicMemory, config: WorldModelConfig, count_tokens: Counter = approx_tokens):
         self.memory = memory
         self.config = config
+        self.count_tokens = count_tokens
 
     def retrieve(self, query: Query) -> tuple[list[Retrieved], float]:
         """The top-k_ME records for the query's action, and the milliseconds it took."""
@@ -105,8 +121,12 @@ class EpisodicGrounder:
     def context(self, query: Query) -> tuple[str, Grounding]:
         hits, ms = self.retrieve(query)
         cards = fit_cards([(trim_words(h.transition.observation, self.config.card_state_words), h.transition.action,
-                            h.transition.next_observation) for h in hits], self.config.retrieved_token_budget)
-        return render_retrieved(cards, self.config.layout), retrieval_grounding(hits[: len(cards)], ms)
+                            trim_words(h.transition.next_observation, self.config.card_observation_words))
+                           for h in hits], self.config.retrieved_token_budget, self.count_tokens)
+        grounding = retrieval_grounding(hits[: len(cards)], ms)
+        if len(cards) < len(hits):
+            grounding.budget_hits.append("retrieved_token_budget")
+        return render_retrieved(cards, self.config.layout), grounding
 
     def learn(self, query: Query, foresight: Foresight, observed: str) -> UpdateReport:
         self.memory.add(Transition(observation=query.observation, action=query.action, next_observation=observed,
@@ -137,16 +157,23 @@ class RuleGrounder:
         self.config = config
 
     def context(self, query: Query) -> tuple[str, Grounding]:
-        rendered = self.memory.render(token_budget=self.config.rules_token_budget)
-        return rendered.text, Grounding(rule_keys=list(rendered.keys))
+        rendered = self.memory.render(token_budget=self.config.rules_token_budget,
+                                      overflow=self.config.rules_overflow)
+        hits = ["rules_token_budget"] if rendered.skipped else []
+        return rendered.text, Grounding(rule_keys=list(rendered.keys), budget_hits=hits)
 
     def learn(self, query: Query, foresight: Foresight, observed: str) -> UpdateReport:
-        """Credit the shown rules and queue a mismatch for the critic when g(ô) ≠ g(o)."""
+        """Credit the shown rules and queue a mismatch for the critic when g(ô) ≠ g(o).
+
+        A failed g (``compare_factorized``: unknown) falls back to comparing the normalised strings,
+        and the report says so (``factorization_failed``).
+        """
         if foresight.failed:
             return UpdateReport(failures=["prediction failed; semantic memory left unchanged"])
         report = UpdateReport()
         with measure_usage() as meter:  # the LLM factorizer and critic of the paper preset; nothing in fast
-            matched = self.factorizer.factorize(foresight.prediction) == self.factorizer.factorize(observed)
+            matched, report.factorization_failed = compare_factorized(self.factorizer, foresight.prediction,
+                                                                      observed)
             report.mismatch = not matched
             self.memory.credit(foresight.grounding.rule_keys, matched, step=query.step)
             if not matched:
@@ -167,7 +194,8 @@ class RuleGrounder:
 
     def load(self, path: Path) -> None:
         old = self.memory
-        self.memory = SemanticMemory.load(path, critic=old.critic, token_budget=old.token_budget)
+        self.memory = SemanticMemory.load(path, critic=old.critic, token_budget=old.token_budget,
+                                          count_tokens=old.count_tokens)
 
 
 class LibraryGrounder:

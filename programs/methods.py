@@ -26,6 +26,7 @@ from typing import Any, Literal
 import dspy
 
 from worldevolver.lm.local import PROVIDER
+from worldevolver.lm.tokens import token_counter
 from worldevolver.memory.episodic import EpisodicMemory
 from worldevolver.memory.factorizers import Factorizer
 from worldevolver.memory.semantic import SemanticMemory
@@ -65,6 +66,8 @@ class Method:
 METHODS: dict[str, Method] = {
     "zero-shot": Method(PromptedWorldModel, sig.ZeroShotWorldModel, description="no memory"),
     "itp-i": Method(PromptedWorldModel, sig.ItpWorldModel, description="ITP-I's imagination prompt, horizon 1"),
+    "itp-i-format": Method(PromptedWorldModel, sig.ItpWorldModelFormatted,
+                           description="ITP-I with the Output format line (this project's earlier prompt)"),
     "itp-i-plan": Method(ItpPlanning, sig.ItpForesight, description="ITP-I for planning: k in 0..5, tagged"),
     "episodic": Method(PromptedWorldModel, sig.EpisodicWorldModel, ("episodic",), description="w/o M_S"),
     "semantic": Method(PromptedWorldModel, sig.SemanticWorldModel, ("rules",), description="w/o M_E"),
@@ -77,7 +80,7 @@ METHODS: dict[str, Method] = {
     "retrieval-copy": Method(RetrievalCopy, grounders=("episodic",),
                              description="no LLM: the top-1 episodic match's next observation (a floor)"),
     "oracle": Method(OracleWorldModel, options=("make_env",), description="the true next observation"),
-    "noisy-oracle": Method(NoisyOracleWorldModel, options=("make_env", "corruption_rate"),
+    "noisy-oracle": Method(NoisyOracleWorldModel, options=("make_env", "corruption_rate", "seed"),
                            description="the true observation, corrupted at a seeded rate"),
 }
 
@@ -119,12 +122,27 @@ def preset_line(preset: str, model: str) -> str | None:
     return f"preset auto -> {resolve_preset(preset, model)} (backbone {model})"
 
 
+PRESET_BUDGETS: dict[str, dict[str, Any]] = {
+    # The paper states no budget: the paper preset comes as close as a 32k-context backbone allows
+    # (every shipped target fits 512 tokens; all k_ME cards and all visible rules shown; tokens
+    # counted by the backbone's tokenizer). fast keeps this project's earlier budgets.
+    "paper": {"max_tokens": 512, "retrieved_token_budget": None, "rules_token_budget": None,
+              "token_counter": "backbone", "agent_max_tokens": 512, "history_token_budget": 24_000},
+    "fast": {"max_tokens": 160, "retrieved_token_budget": 1500, "rules_token_budget": 400,
+             "token_counter": "approx", "agent_max_tokens": 128, "history_token_budget": 2000},
+}
+"""Budget defaults per preset (world model: ``max_tokens``, the card and rule caps, the token counter;
+agent: ``agent_max_tokens`` and ``history_token_budget``), documented in ``docs/protocol.md``."""
+WM_BUDGETS = ("max_tokens", "retrieved_token_budget", "rules_token_budget", "token_counter")
+
+
 def preset_config(config: WorldModelConfig, preset: str, lm: Any) -> WorldModelConfig:
     """``config`` with the preset's values for the fields the caller did not set explicitly."""
     preset = resolve_preset(preset, lm)
     fast = preset == "fast"
     defaults = {"layout": "completion" if fast and is_local(lm) else "paper",
-                "card_state_words": FAST_CARD_STATE_WORDS if fast else None}
+                "card_state_words": FAST_CARD_STATE_WORDS if fast else None,
+                **{k: PRESET_BUDGETS[preset][k] for k in WM_BUDGETS}}
     return config.model_copy(update={k: v for k, v in defaults.items() if k not in config.model_fields_set})
 
 
@@ -140,6 +158,11 @@ class Parts:
     semantic: SemanticMemory | None = None
     library: Any = None
 
+    @property
+    def count_tokens(self) -> Callable[[str], int]:
+        """The budgets' token counter (the config's ``token_counter`` on this backbone)."""
+        return token_counter(self.lm, self.config.token_counter)
+
     def factorizer_and_critic(self) -> tuple[Factorizer, Any]:
         """g and the critic of the preset (paper: LLM-backed; fast: the environment's parser)."""
         if self.preset == "paper":
@@ -153,14 +176,16 @@ class Parts:
 def build_grounder(kind: str, parts: Parts) -> Grounder:
     """One grounding source by kind (``episodic``, ``rules``, ``library``)."""
     if kind == "episodic":
-        return EpisodicGrounder(parts.episodic if parts.episodic is not None else EpisodicMemory(), parts.config)
+        return EpisodicGrounder(parts.episodic if parts.episodic is not None else EpisodicMemory(), parts.config,
+                                parts.count_tokens)
     if kind == "rules":
         factorizer, critic = parts.factorizer_and_critic()
         semantic = parts.semantic
         if semantic is None:
-            semantic = SemanticMemory(critic=critic, env=parts.config.env_name, k_ms=parts.config.k_semantic)
+            semantic = SemanticMemory(critic=critic, env=parts.config.env_name, k_ms=parts.config.k_semantic,
+                                      count_tokens=parts.count_tokens)
         else:
-            semantic.critic = critic
+            semantic.critic, semantic.count_tokens = critic, parts.count_tokens
         return RuleGrounder(semantic, factorizer, parts.config)
     if kind == "library":
         if parts.library is None:

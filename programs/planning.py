@@ -82,6 +82,8 @@ class StepRecord(BaseModel):
     failed: bool = False
     failure: str | None = None
     wm_failures: list[str] = Field(default_factory=list)
+    budget_hits: list[str] = Field(default_factory=list, description="budgets hit by this step's prompts and replies "
+                                                                      "(policy calls, then predictions)")
     update: UpdateReport | None = None
 
     @computed_field
@@ -111,14 +113,19 @@ class EpisodeResult(BaseModel):
 
 
 def query_for(view: AgentView, action: str, trajectory_id: str, step: int) -> Query:
-    """The world model's query for ``action`` in state ``view`` (history = executed turns, oldest first)."""
+    """The world model's query for ``action`` in state ``view`` (history = executed turns, oldest first).
+
+    The state o_t is the last *environment* observation: a ``check valid actions`` turn (nothing
+    executed, its "observation" the admissible list) or a failed step is skipped, so M_E never
+    stores the valid-actions list as a state.
+    """
     history: list[tuple[str, str]] = []
     last = view.initial_observation
     for turn in view.turns:
         if turn.executed:
             history.append((last, turn.action))
             last = turn.observation
-    return Query(goal=view.goal, observation=view.observation, action=action, history=history,
+    return Query(goal=view.goal, observation=last, action=action, history=history,
                  task_type=view.task_type, trajectory_id=trajectory_id, step=step)
 
 
@@ -128,7 +135,8 @@ def prediction_fields(predictions: Sequence[Foresight]) -> dict[str, Any]:
     return {"wm_invocations": len(predictions), "wm_usage": sum((f.usage for f in predictions), Usage()),
             "wm_peak_prompt_tokens": max((f.usage.prompt_tokens for f in predictions), default=0),
             "retrieval_ms": sum(f.grounding.retrieval_ms for f in retrieving), "retrieval_calls": len(retrieving),
-            "wm_failures": [f.failure for f in predictions if f.failed and f.failure]}
+            "wm_failures": [f.failure for f in predictions if f.failed and f.failure],
+            "budget_hits": [hit for f in predictions for hit in f.budget_hits]}
 
 
 class StepOutcome(BaseModel):
@@ -152,6 +160,7 @@ def planning_step(env: Any, agent: Agent, world_model: WorldModelProgram | None,
                update: UpdateReport | None = None, **fields: Any) -> StepOutcome:
         wm = prediction_fields(predictions)
         wm["wm_failures"] += update.failures if update else []
+        wm["budget_hits"] = [hit for d in decisions for hit in d.budget_hits] + wm["budget_hits"]
         record = StepRecord(**base, draft_action=draft.action, final_action=decision.action,
                             agent_usage=sum((d.usage for d in decisions), Usage()), update=update, **wm,
                             latency_s=time.perf_counter() - start, **fields)

@@ -14,10 +14,11 @@ import dspy
 
 from worldevolver.lm.calls import warn_no_logprobs
 from worldevolver.lm.confidence import Confidence, agreement_confidence, field_confidence
+from worldevolver.lm.tokens import token_counter
 from worldevolver.lm.usage import measure_usage
 from worldevolver.memory.episodic import Retrieved
 from worldevolver.programs.base import Foresight, Grounder, Query, WorldModelConfig, WorldModelProgram
-from worldevolver.programs.grounding import EpisodicGrounder, RuleGrounder, render_history, retrieval_grounding
+from worldevolver.programs.grounding import EpisodicGrounder, RuleGrounder, fit_history, retrieval_grounding
 from worldevolver.signatures.adapters import PaperTemplateAdapter, get_adapter
 from worldevolver.text import normalize
 
@@ -45,35 +46,44 @@ class PromptedWorldModel(WorldModelProgram):
         self.output_field = output_field
         self.predictor = dspy.Predict(signature)
         self.adapter = adapter or get_adapter(self.config.layout)
+        self.count_tokens = token_counter(lm, self.config.token_counter)
 
     def inputs(self, query: Query) -> tuple[dict[str, str], Any]:
-        """The signature inputs for ``query`` and the grounding they show."""
+        """The signature inputs for ``query`` and the grounding they show (with the budgets they hit)."""
         blocks, grounding = self.context(query)
+        history, cut = fit_history(query.history, self.config.history_turns, self.config.history_token_budget,
+                                   self.count_tokens)
+        if cut and "history" in self.signature.input_fields:
+            grounding.budget_hits.append("wm_history_token_budget")
         values = {
             "env_name": self.config.env_name,
             "task_goal": query.goal,
             "observation": query.observation,
             "action": query.action,
-            "history": render_history(query.history, self.config.history_turns, self.config.history_token_budget),
+            "history": history,
             **blocks,
         }
         return {name: values.get(name, "") for name in self.signature.input_fields}, grounding
 
     def _ask(self, inputs: dict[str, str], **config: Any) -> dspy.Prediction:
+        stop = {} if self.config.paragraph_stop else {"stop": None}
         with dspy.context(lm=self.lm, adapter=self.adapter):
-            return self.predictor(**inputs, config={"max_tokens": self.config.max_tokens, **config})
+            return self.predictor(**inputs, config={"max_tokens": self.config.max_tokens, **stop, **config})
 
     def _predict(self, query: Query) -> Foresight:
         inputs, grounding = self.inputs(query)
         with measure_usage() as meter:
-            pred = self._ask(inputs, logprobs=True)
+            with measure_usage() as first:
+                pred = self._ask(inputs, logprobs=True)
+            hit_max = first.usage.completion_tokens >= self.config.max_tokens
             text = getattr(pred, self.output_field) or ""
             conf = confidence_of(pred, text)
             if conf.q is None and text.strip() and self.config.fallback_samples > 0:
                 conf = self._agreement(inputs, text)
+        hits = [*grounding.budget_hits, *(["wm_max_tokens"] if hit_max else [])]
         return Foresight(method=self.name, prediction=text, confidence=conf.q, mean_logprob=conf.mean_logprob,
                          confidence_source=conf.source, grounding=grounding, usage=meter.usage,
-                         extra=self._extra(pred))
+                         budget_hits=hits, extra=self._extra(pred))
 
     def _agreement(self, inputs: dict[str, str], text: str) -> Confidence:
         """Fallback confidence without log-probs: agreement of sampled predictions (announced once)."""
@@ -118,21 +128,19 @@ class RetrievalCopy(WorldModelProgram):
 class MemoWorldModel(PromptedWorldModel):
     """WorldEvolver that answers from episodic memory, with no LLM call, when memory is decisive.
 
-    Fires when, among the top-k_ME retrieved transitions, at least :attr:`min_agree` (2) have
+    Fires when, among the top-k_ME retrieved transitions, at least ``config.memo_min_agree`` (2) have
     exactly the query's normalised action, all of those agree on the normalised next observation,
     and no visible rule ``<verb>.no_effect`` contradicts a memorised reply that is not itself a
     no-effect reply. The answer is that observation with confidence q = n / (n + 1) (rule of
     succession over the n agreeing records). Otherwise it predicts exactly like ``worldevolver``.
     """
 
-    min_agree = 2
-
     def _predict(self, query: Query) -> Foresight:
         hits, ms = self.grounder(EpisodicGrounder).retrieve(query)
         action = normalize(query.action)
         same = [h for h in hits if normalize(h.transition.action) == action]
         answers = {normalize(h.transition.next_observation) for h in same}
-        if len(same) >= self.min_agree and len(answers) == 1 and not self._contradicted(query, same[0]):
+        if len(same) >= self.config.memo_min_agree and len(answers) == 1 and not self._contradicted(query, same[0]):
             n = len(same)
             q = n / (n + 1)
             return Foresight(method=self.name, prediction=same[0].transition.next_observation, confidence=q,

@@ -47,13 +47,26 @@ def test_ask_replays_recorded_fixture_byte_for_byte(tmp_path, capsys, monkeypatc
         assert capsys.readouterr().out == case["stdout"]
 
 
-def test_console_script_doctor_runs():
+def test_console_script_doctor_passes_on_an_installed_machine():
+    """scripts/install.sh installs everything doctor checks: on such a machine (CI) it must exit 0."""
     out = subprocess.run([sys.executable, "-m", "worldevolver.cli", "doctor"], capture_output=True, text=True,
                          timeout=300)
     assert "java" in out.stdout and "local model" in out.stdout
-    assert out.returncode in (0, 1)
-    if out.returncode == 1:
-        assert "FAIL" in out.stdout
+    assert out.returncode == 0, out.stdout
+    assert "FAIL" not in out.stdout
+
+
+def test_doctor_exit_code_follows_the_required_checks(monkeypatch, capsys):
+    from worldevolver import doctor
+
+    ok, bad = doctor.Check("a", True, "fine"), doctor.Check("b", False, "broken")
+    optional = doctor.Check("c", False, "missing", required=False)
+    monkeypatch.setattr(doctor, "CHECKS", (lambda: ok, lambda: optional))
+    assert doctor.run_doctor() == 0 and "[warn] c" in capsys.readouterr().out
+    monkeypatch.setattr(doctor, "CHECKS", (lambda: ok, lambda: bad, lambda: optional))
+    assert doctor.run_doctor() == 1
+    out = capsys.readouterr().out
+    assert "[FAIL] b" in out and "1 required check(s) failed" in out
 
 
 def test_bad_input_is_a_clear_error_not_a_traceback(tmp_path, capsys):
@@ -94,12 +107,18 @@ def test_predict_and_plan_options_keep_their_defaults():
     assert (predict.method, predict.preset, predict.layout, predict.k_episodic, predict.k_semantic, predict.tau,
             predict.history_turns, predict.order_seed, predict.reset, predict.limit, predict.max_tokens,
             predict.embedder, predict.progress, predict.temperature, predict.top_p, predict.seed,
-            predict.cache_mode) == ("worldevolver", "auto", None, 5, 1, None, 0, None, "none", None, 160, "minilm",
-                                    True, 0.0, 0.5, 42, "live")
+            predict.cache_mode) == ("worldevolver", "auto", None, 5, 1, None, 0, None, "none", None, None, "minilm",
+                                    "auto", 0.0, 0.5, 42, "live")  # max_tokens None: the preset's
     plan = parser.parse_args(["plan", "--env", "alfworld", "--no-progress"])
     assert (plan.agent, plan.world_model, plan.trials, plan.max_steps, plan.foresight, plan.agent_max_tokens,
             plan.retry_temperature, plan.simplifications, plan.progress) == (
-        "react", "none", 5, 30, "gated", 128, 0.7, "agentboard", False)
+        "react", "none", 5, 30, "gated", None, 0.7, "agentboard", "none")
+    from worldevolver.evals.plan import PlanConfig
+    from worldevolver.evals.predict import PredictConfig
+    from worldevolver.options import model_from_args
+
+    assert model_from_args(PredictConfig, predict).max_tokens == 160  # auto -> fast on the embedded model
+    assert model_from_args(PlanConfig, plan).agent_max_tokens == 128
     with pytest.raises(SystemExit):
         parser.parse_args(["predict", "--data", "d", "--env", "alfworld", "--layout", "nope"])
 

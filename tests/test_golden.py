@@ -28,7 +28,8 @@ GOLDEN = Path(__file__).parent / "fixtures" / "golden"
 CASES: dict[str, list[str]] = json.loads((GOLDEN / "cases.json").read_text())["cases"]
 TIMING = ("latency", "seconds", "_ms", "per_s", "wall")
 RUN_PATHS = ("config.out", "config.cache_dir", "config.cache_mode", "out", "cache_dir", "data",
-             "progress_definition")  # a sentence naming a source file, which moved
+             "progress_definition",  # a sentence naming a source file, which moved
+             "config.progress")  # the display mode (was a bool, now auto/bar/plain/none): not a result
 # Flat cost fields of the records before the redesign -> where the same number lives now.
 RENAMED = {
     "llm_calls": "usage.llm_calls", "prompt_tokens": "usage.prompt_tokens",
@@ -40,7 +41,7 @@ RENAMED = {
     "update.prompt_tokens": "update.usage.prompt_tokens", "update.completion_tokens": "update.usage.completion_tokens",
 }
 # Information the records did not carry before (nothing to compare it with).
-NEW = ("cost_usd", "wm_usage.llm_calls")
+NEW = ("cost_usd", "wm_usage.llm_calls", "goal", "factorization_failed", "budget_hits", "cached_prompt_tokens")
 
 
 def flatten(value: Any, prefix: str = "") -> dict[str, Any]:

@@ -136,7 +136,7 @@ def test_cli_builds_the_config():
                               "--no-progress", "--tau-file", "t.json", "--out", "o"])
     config = model_from_args(PlanConfig, args)
     assert (config.task_ids, config.agent_max_tokens, config.progress, config.tau_file, config.out) == (
-        ["a", "b"], 64, False, "t.json", "o")
+        ["a", "b"], 64, "none", "t.json", "o")  # --no-progress is --progress none
     assert model_from_args(PlanConfig, parser.parse_args(["plan", "--env", "alfworld"])).task_ids is None
     with pytest.raises(SystemExit):
         parser.parse_args(["plan", "--env", "alfworld", "--tau", "0.9", "--tau-file", "x.json"])

@@ -75,6 +75,8 @@ class EnvSpec:
         select_tasks: ``(env, split, n, seed) -> task ids`` for ``build-transitions``.
         play_episode: ``(env, start, rng, off_plan_rate, recorder)``: play the expert plan with off-plan
             insertions through ``recorder`` (``build-transitions``).
+        canonical_action: the command's canonical form, for comparing an agent's action with a teacher's
+            (ALFWorld: ``put X in/on Y`` is ``move X to Y``); default: unchanged.
     """
 
     key: str
@@ -96,6 +98,7 @@ class EnvSpec:
     builder_kwargs: Mapping[str, Any] = field(default_factory=dict)
     shipped_sets: Mapping[str, str] = field(default_factory=dict)
     paper_tau: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
+    canonical_action: Callable[[str], str] = str.strip
 
     def load_demos(self) -> list[dict[str, Any]]:
         """The shipped expert demonstrations (training tasks only)."""

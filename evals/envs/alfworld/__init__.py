@@ -12,6 +12,7 @@ from __future__ import annotations
 from typing import Any
 
 from worldevolver.evals.envs.alfworld import building
+from worldevolver.evals.envs.alfworld.commands import to_engine_command
 from worldevolver.evals.envs.alfworld.data import SPLITS
 from worldevolver.evals.envs.alfworld.env import AlfWorldEnv
 from worldevolver.evals.envs.alfworld.prompts import AGENT_PROMPTS
@@ -47,6 +48,8 @@ SPEC = EnvSpec(
                          "evals/envs/alfworld/progress.py), max over steps and trials"),
     select_tasks=building.select_tasks,
     play_episode=building.play_episode,
-    shipped_sets={"alfworld-small": "alfworld_valid_seen_small.json"},
+    shipped_sets={"alfworld-small": "alfworld_valid_seen_small.json",
+                  "alfworld-unseen-long": "alfworld_valid_unseen_long.json"},
+    canonical_action=to_engine_command,
     paper_tau={"gemma": {"react": 1 - 1e-4, "reflact": 1 - 1e-5}, "gpt": {"react": 1 - 1e-6, "reflact": 1 - 1e-6}},
 )

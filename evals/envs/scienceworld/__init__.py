@@ -48,6 +48,7 @@ SPEC = EnvSpec(
     select_tasks=building.select_tasks,
     play_episode=building.play_episode,
     builder_kwargs={"step_limit": BUILDER_STEP_LIMIT},
-    shipped_sets={"scienceworld-small": "scienceworld_dev_small.json"},
+    shipped_sets={"scienceworld-small": "scienceworld_dev_small.json",
+                  "scienceworld-test-long": "scienceworld_test_long.json"},
     paper_tau={"gemma": {"react": 1 - 1e-4, "reflact": 1 - 1e-4}, "gpt": {"react": 1 - 1e-4, "reflact": 1 - 1e-3}},
 )
