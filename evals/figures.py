@@ -36,6 +36,16 @@ def _pyplot() -> Any:
     return plt
 
 
+def _save(plt: Any, fig: Any, path: str | Path) -> Path:
+    """Lay out ``fig``, write it to ``path`` (folders made) and close it."""
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def reliability_bins(records: Sequence[TransitionRecord], bins: int = BINS) -> list[dict[str, float]]:
     """Per non-empty confidence bin: its range, count, mean q, mean token F1 and EM (steps without q left out)."""
     groups: dict[int, list[TransitionRecord]] = {}
@@ -75,12 +85,7 @@ def reliability_diagram(runs: Sequence[tuple[str, Sequence[TransitionRecord]]], 
     axes[0][0].set_ylabel("accuracy in bin")
     axes[0][-1].legend(fontsize=7, loc="upper left")
     fig.suptitle("Reliability diagram (equal-width confidence bins)", fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def delta_em(rows: Sequence[SweepRow], key: str) -> dict[str, list[tuple[int, float]]]:
@@ -124,9 +129,4 @@ def k_sweep_delta(rows: Sequence[SweepRow], path: str | Path) -> Path | None:
         ax.set_ylabel("ΔEM (points)")
         ax.legend(fontsize=7)
     fig.suptitle("Memory hyperparameters: ΔEM")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)

@@ -167,7 +167,7 @@ def compile_program(config: OptimizeConfig, *, lm: Any = None, reflection: Any =
     if lm is None:
         from worldevolver.lm.factory import configure_cache
 
-        configure_cache(config.cache_mode, config.cache_dir) if config.cache_dir else configure_cache(config.cache_mode)
+        configure_cache(config.cache_mode, config.cache_dir)
         lm = _lm(config.model, config.api_base, config.max_tokens)
     if reflection is None and config.reflection_model:
         reflection = _lm(config.reflection_model, config.reflection_api_base, config.reflection_max_tokens)

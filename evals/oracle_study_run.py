@@ -105,7 +105,7 @@ class OracleStudyRun:
             from worldevolver.lm.factory import configure_cache, make_lm
 
             cfg = self.config
-            configure_cache(cfg.cache_mode, cfg.cache_dir) if cfg.cache_dir else configure_cache(cfg.cache_mode)
+            configure_cache(cfg.cache_mode, cfg.cache_dir)
             self._lm = make_lm(cfg.model, api_base=cfg.api_base, top_p=cfg.top_p, timeout=cfg.timeout)
         return self._lm
 

@@ -163,7 +163,7 @@ class PredictRun:
 
         cfg = self.config
         cfg.announce_preset()
-        configure_cache(cfg.cache_mode, cfg.cache_dir) if cfg.cache_dir else configure_cache(cfg.cache_mode)
+        configure_cache(cfg.cache_mode, cfg.cache_dir)
         lm = make_lm(cfg.model, api_base=cfg.api_base, max_tokens=cfg.max_tokens, timeout=cfg.timeout,
                      temperature=cfg.temperature, top_p=cfg.top_p, seed=cfg.shifted_seed(cfg.seed))
         library = None
