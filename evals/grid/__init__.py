@@ -1,4 +1,4 @@
-"""Grids of independent chains (the paper's tables), run serially, on a process pool or on Ray.
+"""Grids of independent chains (the paper's tables), run in-process or on Ray.
 
 A *chain* is one sequential, resumable run in its own folder: one prediction run (method × config ×
 order seed) or one planning run (a cell whose memories persist across tasks, or one task of a cell
