@@ -32,6 +32,15 @@ import urllib.request
 from pathlib import Path
 
 
+def stop(process: subprocess.Popen) -> None:
+    """Terminate ``process``, killing it when it has not exited within 10 s."""
+    process.terminate()
+    try:
+        process.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        process.kill()
+
+
 def free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
@@ -121,11 +130,7 @@ def screenshot(url: str, out: Path, size: str, chromium: str, expect: str | None
             return asyncio.run(_cdp_screenshot(pages[0]["webSocketDebuggerUrl"], url, out, width, height, expect,
                                                timeout))
         finally:
-            browser.terminate()
-            try:
-                browser.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                browser.kill()
+            stop(browser)
 
 
 def _devtools_port(browser: subprocess.Popen, timeout: float = 30.0) -> int:
@@ -193,11 +198,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     finally:
-        viewer.terminate()
-        try:
-            viewer.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            viewer.kill()
+        stop(viewer)
     print(f"wrote {args.out} ({url})")
     return 0
 
