@@ -1,11 +1,13 @@
 """Oracle world models for the oracle study (none / noisy / perfect foresight).
 
 * ``oracle``: the TRUE next observation. Neither simulator offers save/restore, so the
-  oracle keeps a SECOND simulator instance of the same environment, resets it to the
-  query's task, replays the episode's executed actions (``query.history``) and then the
-  candidate action, and returns what the simulator printed. Exact because both simulators
-  are deterministic given task and action sequence; costs one reset plus t + 1 steps per
-  call (results are memoised per (task, action sequence)).
+  oracle keeps a SECOND simulator instance of the same environment (a :class:`Shadow`)
+  that follows the episode in lockstep: it steps only the actions it has not stepped yet
+  (the candidate, after the last executed action), and resets and replays the executed
+  actions (``query.history``) only when the episode left the path it is on (a revised or
+  corrupted action, another task). Exact because both simulators are deterministic given
+  task and action sequence; one step per call while the agent keeps its drafts (results
+  are memoised per (task, action sequence)).
 * ``noisy-oracle``: the true observation, except that with probability ``corruption_rate``
   (default 0.3) it returns the true next observation of a *different* admissible action
   (a plausible but wrong foresight), or ``Nothing happens.`` when there is none. The coin
@@ -33,13 +35,47 @@ def task_of(query: Query) -> str:
     return query.trajectory_id.split("#", 1)[0]
 
 
+class Shadow:
+    """A second simulator that remembers the action path it is on, so it replays only on divergence.
+
+    Args:
+        env: the simulator (a :class:`~worldevolver.evals.envs.base.TextEnv`).
+    """
+
+    def __init__(self, env: Any):
+        self.env = env
+        self.task: str | None = None
+        self.path: list[str] = []
+        self.resets = 0
+        self._last: tuple[str, list[str]] = ("", [])
+
+    def outcome(self, task: str, actions: Sequence[str]) -> tuple[str, list[str]]:
+        """(observation after the last action, admissible actions before it) on the path ``actions``."""
+        actions = list(actions)
+        n = len(self.path)
+        if self.task != task or actions[:n] != self.path:
+            start = self.env.reset(task)
+            self.task, self.path, self.resets = task, [], self.resets + 1
+            self._last = (start.observation, list(start.admissible_actions))
+        for action in actions[len(self.path):]:
+            admissible = self.env.admissible_actions()
+            self._last = (self.env.step(action).observation, admissible)
+            self.path.append(action)
+        return self._last
+
+    def close(self) -> None:
+        """Close the simulator."""
+        self.env.close()
+        self.task, self.path = None, []
+
+
 class OracleWorldModel(WorldModelProgram):
     """Perfect foresight from a second simulator (see module docstring).
 
     Args:
         make_env: builds the shadow simulator (a :class:`~worldevolver.evals.envs.base.TextEnv` that is not
-            the one the agent acts in); called on first use. The runner passes it in, so this layer never
-            names an environment.
+            the one the agent acts in, or a :class:`Shadow` to share one with another oracle); called on first
+            use. The runner passes it in, so this layer never names an environment.
     """
 
     uses_llm = False
@@ -48,27 +84,22 @@ class OracleWorldModel(WorldModelProgram):
                  grounders: Sequence[Grounder] = (), *, make_env: Callable[[], Any]):
         super().__init__(name, lm, config, grounders)
         self.make_env = make_env
-        self._shadow: Any = None
+        self._shadow: Shadow | None = None
         self._memo: dict[tuple[str, tuple[str, ...]], tuple[str, list[str]]] = {}
 
     @property
-    def shadow(self) -> Any:
+    def shadow(self) -> Shadow:
         """The second simulator (built on first use)."""
         if self._shadow is None:
-            self._shadow = self.make_env()
+            made = self.make_env()
+            self._shadow = made if isinstance(made, Shadow) else Shadow(made)
         return self._shadow
 
     def outcome(self, task: str, actions: list[str]) -> tuple[str, list[str]]:
         """(observation after the last action, admissible actions before it) when replaying ``actions``."""
         key = (task, tuple(actions))
         if key not in self._memo:
-            env = self.shadow
-            start = env.reset(task)
-            observation, admissible = start.observation, list(start.admissible_actions)
-            for action in actions:
-                admissible = env.admissible_actions()
-                observation = env.step(action).observation
-            self._memo[key] = (observation, admissible)
+            self._memo[key] = self.shadow.outcome(task, actions)
             if len(self._memo) > 256:
                 self._memo.pop(next(iter(self._memo)))
         return self._memo[key]

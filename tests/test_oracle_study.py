@@ -159,6 +159,23 @@ def test_oracle_replays_the_teacher_prefix(data, tmp_path):
     assert records[0]["exposed"] and records[0]["action_changed"] and records[0]["final_action"] == "go to shelf 1"
 
 
+def test_the_shadow_steps_in_lockstep_and_replays_only_on_divergence():
+    from worldevolver.programs.oracle import Shadow
+
+    log: list = []
+    shadow = Shadow(FakeEnv(log))
+    first, second, third = TEACHER["T1"]
+    assert shadow.outcome("T1", [first]) == (f"did {first} after 0 steps", [first])
+    assert shadow.outcome("T1", [first, second])[0] == f"did {second} after 1 steps"
+    assert shadow.outcome("T1", [first, second]) == (f"did {second} after 1 steps", [second])  # no step at all
+    assert log == [("reset", "T1"), ("step", first), ("step", second)]  # one step per call along the path
+    del log[:]
+    assert shadow.outcome("T1", [first, "look"])[0] == "Nothing happens."  # left the path: replay the prefix
+    assert log == [("reset", "T1"), ("step", first), ("step", "look")]
+    assert shadow.outcome("T2", ["open fridge 1"])[0] == "did open fridge 1 after 0 steps" and shadow.resets == 3
+    assert shadow.path == ["open fridge 1"] and shadow.task == "T2"
+
+
 def test_memory_evolves_along_the_teacher_transitions(data, tmp_path):
     cfg = study(data, tmp_path / "s", world_models="retrieval-copy")
     OracleStudyRun(cfg, agent=TwoCandidateAgent(), make_env=FakeEnv).run()
