@@ -9,8 +9,10 @@ own previous prompt, exactly as in a separate run (two methods with identical pr
 otherwise share the KV cache and look faster than they are).
 
 Decoders (``--decoders``, the LM option ``decoder``): ``plain`` (llama.cpp's loop) and ``lookup``
-(prompt-lookup decoding, :mod:`worldevolver.lm.lookup_decoding`), both on contexts with flash attention
-(which lookup needs to be exact); ``plain-noflash`` is plain decoding on a context without it.
+(prompt-lookup decoding, :mod:`worldevolver.lm.lookup_decoding`: 3 draft tokens, one after a rejected
+first draft), both on contexts with flash attention (which lookup needs to be exact); ``lookup-d6`` is
+lookup with 6 draft tokens and no back-off (the first setting tried); ``plain-noflash`` is plain
+decoding on a context without flash attention.
 Per method the table gives EM, time per transition, time per exact match, the reused share of
 prompt tokens (KV-cache prefix reuse), the accepted share of drafted tokens; then plain-vs-lookup
 speed-up and output identity.
@@ -51,6 +53,17 @@ def _settings(text: str) -> dict[str, str]:
     return dict(kv.split("=", 1) for kv in text.split(",") if kv)
 
 
+DECODER_CELLS = {  # name -> (decoder, flash attention, draft tokens, back-off)
+    "plain": ("plain", True, 3, True), "lookup": ("lookup", True, 3, True),
+    "lookup-d6": ("lookup", True, 6, False), "plain-noflash": ("plain", False, 3, True),
+}
+
+
+def _engine(name: str, cell: str) -> LocalEngine:
+    decoder, flash, n_draft, back_off = DECODER_CELLS[cell]
+    return LocalEngine(name, decoder=decoder, flash_attn=flash, n_draft=n_draft, back_off=back_off)
+
+
 def _ratio(a: float, b: float) -> float:
     return a / b if b else float("nan")
 
@@ -60,8 +73,7 @@ def main() -> None:
     parser.add_argument("--preset", default="fast", choices=("fast", "paper"))
     parser.add_argument("--methods", default="zero-shot,worldevolver,worldevolver-memo,retrieval-copy")
     parser.add_argument("--decoders", default="plain,lookup",
-                        help="comma-separated: plain, lookup, plain-noflash (plain on a context without flash "
-                             "attention: the engine's default before issue 17)")
+                        help=f"comma-separated, of: {', '.join(DECODER_CELLS)}")
     parser.add_argument("--data", default=None, help="a Word2World file or a shipped set (scienceworld-test-long, …)")
     parser.add_argument("--settings", default="", help="world-model settings as k=v,k=v (e.g. k_episodic=1)")
     parser.add_argument("--variant", action="append", default=[],
@@ -78,6 +90,8 @@ def main() -> None:
     local = args.model.startswith("local/")
     if not local and decoders != ["plain"]:
         raise SystemExit("--decoders other than plain need a local/ model")
+    if unknown := set(decoders) - set(DECODER_CELLS):
+        raise SystemExit(f"unknown decoder(s) {', '.join(sorted(unknown))}; choose from {', '.join(DECODER_CELLS)}")
     settings = _settings(args.settings)
     variants = {}  # cell name -> (method, settings)
     for m in methods:
@@ -92,13 +106,12 @@ def main() -> None:
     cells = [(m, d) for m in methods for d in decoders]
     programs = {}
     for d in decoders:
-        lm = make_lm(args.model, max_tokens=160, decoder=d.removesuffix("-noflash"))
+        lm = make_lm(args.model, max_tokens=160, decoder=DECODER_CELLS[d][0])
         for m, (method, values) in variants.items():
             programs[m, d] = world_model_for(method, lm, spec, preset=args.preset, settings=dict(values),
                                              library=library)
     name = args.model.split("/", 1)[-1]
-    contexts = {c: LocalEngine(name, decoder=c[1].removesuffix("-noflash"), flash_attn=not c[1].endswith("-noflash"))
-                for c in cells} if local else {}
+    contexts = {c: _engine(name, c[1]) for c in cells} if local else {}
     for engine in contexts.values():
         engine.generate("warm-up", max_tokens=1)  # load the model outside the timed section
         engine.lookup_stats, engine.prompt_tokens_seen, engine.prompt_tokens_reused = type(engine.lookup_stats)(), 0, 0
@@ -150,7 +163,8 @@ def main() -> None:
     print(table(["method", "decoder", "n", "EM", "token F1", "wall s/tr", "CPU s/tr", "s per EM", "LLM calls/tr",
                  "prompt tok/tr", "compl. tok/tr", "reused prompt share", "accepted draft share",
                  "no-LLM share"], rows))
-    for ref, other in [("plain", "lookup"), ("plain-noflash", "plain"), ("plain-noflash", "lookup")]:
+    pairs = [("plain", "lookup"), ("plain", "lookup-d6"), ("lookup-d6", "lookup"), ("plain-noflash", "plain")]
+    for ref, other in pairs:
         if ref not in decoders or other not in decoders:
             continue
         same = []

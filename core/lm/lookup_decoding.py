@@ -40,6 +40,11 @@ DECODERS = ("plain", "lookup")
 EXACT_DRAFT_TOKENS = 6
 """Most draft tokens per batch: batches of up to 7 tokens evaluate bit for bit as single tokens
 (llama.cpp CPU, flash attention on, measured on gemma-3-270m; 8 tokens take another kernel)."""
+DEFAULT_DRAFT_TOKENS = 3
+"""Draft tokens per batch by default. Measured (gemma-3-270m Q4_K_M, 1 thread, logits for every
+position): a batch of 1, 2, 3, 4, 5, 7 tokens costs 38, 50, 59, 68, 102, 121 ms, so a batch of 4 costs
+17 ms per token when every draft is accepted, the same as a batch of 7, and far less when one is not
+(5 tokens switch llama.cpp's CPU matmul to a dearer kernel)."""
 
 
 @dataclass
@@ -174,8 +179,9 @@ def prefill(ctx: LlamaContext, prompt_ids: list[int]) -> int:
     return reuse
 
 
-def lookup_greedy_tokens(ctx: LlamaContext, prompt_ids: list[int], *, n_draft: int = EXACT_DRAFT_TOKENS,
-                         max_ngram: int = 3, stats: LookupStats | None = None) -> Iterator[tuple[int, float]]:
+def lookup_greedy_tokens(ctx: LlamaContext, prompt_ids: list[int], *, n_draft: int = DEFAULT_DRAFT_TOKENS,
+                         max_ngram: int = 3, back_off: bool = True,
+                         stats: LookupStats | None = None) -> Iterator[tuple[int, float]]:
     """Greedy tokens of ``prompt_ids`` and their log-probs, verified in batches with prompt-lookup drafts.
 
     The caller stops the iterator (``close``) when it has enough; the prompt must already be
@@ -186,6 +192,8 @@ def lookup_greedy_tokens(ctx: LlamaContext, prompt_ids: list[int], *, n_draft: i
         prompt_ids: the prompt's tokens (the n-gram source, with the tokens generated so far).
         n_draft: the most draft tokens verified per batch.
         max_ngram: the longest suffix n-gram looked up.
+        back_off: after a batch whose first draft token was rejected, draft one token only until a
+            draft is accepted again (a rejected draft token still costs its logits row).
         stats: counters to update (drafted, accepted, batches).
     """
     stats = stats if stats is not None else LookupStats()
@@ -193,18 +201,21 @@ def lookup_greedy_tokens(ctx: LlamaContext, prompt_ids: list[int], *, n_draft: i
     index.extend(list(prompt_ids))
     token, logprob = _log_softmax_argmax(ctx.logits(-1))
     verified = ctx.n_tokens  # cached positions holding the prompt and emitted tokens
+    length = n_draft
     try:
         while True:
             yield token, logprob
             index.extend([token])
             start = ctx.n_tokens
             room = max(0, ctx.n_ctx - start - 1)
-            draft = index.draft(min(n_draft, room)) if n_draft > 0 and room else []
+            draft = index.draft(min(length, room)) if length > 0 and room else []
             ctx.decode_all_logits([token, *draft])
             verified = start + 1
             stats.batches += 1
             stats.drafted += len(draft)
             token, logprob = _log_softmax_argmax(ctx.logits(0))
+            if draft and back_off:
+                length = n_draft if token == draft[0] else 1
             for j, proposed in enumerate(draft, start=1):
                 if token != proposed:
                     if not ctx.truncate(start + j):  # keep the current token and the accepted drafts
