@@ -79,6 +79,13 @@ class WorldModelOptions(RunConfigBase):
     history_turns: int = Field(0, ge=0, description="h, past turns the world model is shown (paper: 0)")
     card_state_words: int | None = Field(
         None, ge=0, description="words kept of each retrieved card's state (default: fast 12, paper whole)")
+    card_observation_words: int | None = Field(
+        None, ge=0, description="words kept of each retrieved card's next observation (default: the whole reply)")
+    memo_min_agree: int = Field(
+        2, ge=1, description="worldevolver-memo: exact-action records that must agree to answer from memory")
+    decoder: Literal["plain", "lookup"] = Field(
+        "plain", description="embedded model's decoder: plain, or lookup (prompt-lookup drafts; the same output, "
+                             "on a flash-attention context)")
     embedder: str | None = Field(
         "minilm", description="cosine metric and RAWM-phi embeddings: minilm (offline), none, or a litellm "
                               "embedding model (openai/..., hosted_vllm/...)")
@@ -93,6 +100,9 @@ class WorldModelOptions(RunConfigBase):
         None, ge=0, description="token cap of the rules block (0: none; default: paper none, fast 400)")
     rules_overflow: Literal["skip", "stop"] = Field(
         "skip", description="a rule over the cap: skip it, try the next (the authors' code), or stop the list")
+    rules_order: Literal["ranked", "stable"] = Field(
+        "ranked", description="rules by evidence with scores (the paper), or in creation order without scores "
+                              "(stable: more KV-cache prefix reuse)")
     token_counter: Literal["approx", "backbone"] | None = Field(
         None, description="budget token counts: approx (words x 1.3) or backbone (its tokenizer; litellm's "
                           "token_counter); default: paper backbone, fast approx")
@@ -117,9 +127,11 @@ class WorldModelOptions(RunConfigBase):
             "k_episodic": self.k_episodic, "k_semantic": self.k_semantic, "history_turns": self.history_turns,
             "retrieved_token_budget": self.retrieved_token_budget or None,
             "rules_token_budget": self.rules_token_budget or None, "rules_overflow": self.rules_overflow,
-            "token_counter": self.token_counter, "paragraph_stop": self.paragraph_stop}
-        if self.card_state_words is not None:
-            settings["card_state_words"] = self.card_state_words
+            "token_counter": self.token_counter, "paragraph_stop": self.paragraph_stop,
+            "memo_min_agree": self.memo_min_agree, "rules_order": self.rules_order}
+        for name in ("card_state_words", "card_observation_words"):
+            if getattr(self, name) is not None:
+                settings[name] = getattr(self, name)
         return settings
 
     def shifted_seed(self, seed: int) -> int:

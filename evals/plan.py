@@ -229,7 +229,7 @@ class PlanRun:
             cfg = self.config
             configure_cache(cfg.cache_mode, cfg.cache_dir)
             self._lm = make_lm(cfg.model, api_base=cfg.api_base, top_p=cfg.top_p, timeout=cfg.timeout,
-                               seed=cfg.shifted_seed(cfg.seed))
+                               seed=cfg.shifted_seed(cfg.seed), decoder=cfg.decoder)
         return self._lm
 
     def layout(self) -> str:

@@ -165,7 +165,8 @@ class PredictRun:
         cfg.announce_preset()
         configure_cache(cfg.cache_mode, cfg.cache_dir)
         lm = make_lm(cfg.model, api_base=cfg.api_base, max_tokens=cfg.max_tokens, timeout=cfg.timeout,
-                     temperature=cfg.temperature, top_p=cfg.top_p, seed=cfg.shifted_seed(cfg.seed))
+                     temperature=cfg.temperature, top_p=cfg.top_p, seed=cfg.shifted_seed(cfg.seed),
+                     decoder=cfg.decoder)
         library = None
         if cfg.method == "rawm-phi":  # RAWM-φ always needs an embedding space, even when cosine is off
             embedder = make_embedder(cfg.embedder, api_base=cfg.embedder_api_base)

@@ -38,6 +38,7 @@ START_OVER = "start over with --force-new or a new --out"
 NOT_IDENTITY = frozenset({
     "out", "progress", "limit", "tasks", "cache_mode", "cache_dir", "force_new", "allow_failures",
     "max_consecutive_failures", "timeout", "api_base", "embedder_api_base", "bootstrap_resamples", "data",
+    "decoder",  # plain and lookup decoding give the same output (tests/test_lookup_decoding.py)
 })
 
 

@@ -112,3 +112,23 @@ def test_shipped_sets(name, env_name):
     assert all(t.extra["task"] and t.extra["task_type"] for t in loaded.trajectories)
     assert sum(len(t.extra["off_plan"]) for t in loaded.trajectories) > 10
     json.loads(path.read_text())
+
+
+def test_task_types_narrow_the_seeded_selection_and_bad_names_are_one_line_errors():
+    from worldevolver.evals.datasets.builder import _TaskTypes
+    from worldevolver.evals.envs.scienceworld.building import select_tasks
+
+    class Variations:
+        def task_names(self):
+            return ["boil", "melt", "freeze", "grow-plant"]
+
+        def variations(self, name, split):
+            return list(range(3))
+
+    chosen = select_tasks(_TaskTypes(Variations(), ("boil", "melt")), "test", 5, seed=0)
+    assert len(chosen) == 5 and {c.split(":")[0] for c in chosen} == {"boil", "melt"}
+    assert len(set(chosen)) == 5
+    with pytest.raises(ValueError, match="unknown task types bake; known: boil"):
+        _TaskTypes(Variations(), ("bake",))
+    with pytest.raises(ValueError, match="names no task types"):
+        _TaskTypes(object(), ("boil",))

@@ -118,18 +118,19 @@ def take(stream, n: int) -> list[tuple[int, float]]:
     return out
 
 
+@pytest.mark.parametrize(("n_draft", "back_off"), [(3, True), (6, False), (1, True)])
 @pytest.mark.parametrize("seed", range(8))
-def test_lookup_equals_plain_greedy_on_a_fake_model(seed):
+def test_lookup_equals_plain_greedy_on_a_fake_model(seed, n_draft, back_off):
     rng = np.random.default_rng(seed)
     prompt = [int(t) for t in rng.integers(0, VOCAB, size=60)]
     ctx, stats = FakeContext(), LookupStats()
     assert prefill(ctx, prompt) == 0
-    got = take(lookup_greedy_tokens(ctx, prompt, stats=stats), 40)
+    got = take(lookup_greedy_tokens(ctx, prompt, n_draft=n_draft, back_off=back_off, stats=stats), 40)
     want = plain_greedy(prompt, 40)
     assert [t for t, _ in got] == [t for t, _ in want]
     assert [lp for _, lp in got] == pytest.approx([lp for _, lp in want], abs=1e-9)
     assert stats.drafted >= stats.accepted
-    assert max(ctx.batches) <= EXACT_DRAFT_TOKENS + 1
+    assert max(ctx.batches) <= min(n_draft, EXACT_DRAFT_TOKENS) + 1
     # the cache holds exactly the prompt and a prefix of the emitted tokens (rejected drafts removed)
     emitted = prompt + [t for t, _ in got]
     assert ctx.cache == emitted[: len(ctx.cache)]
@@ -141,6 +142,23 @@ def test_lookup_accepts_drafts_when_the_model_copies():
     prefill(ctx, prompt)
     take(lookup_greedy_tokens(ctx, prompt, stats=stats), 20)
     assert stats.accepted > 0 and stats.batches < 20
+
+
+def test_after_a_rejected_first_draft_token_the_next_batch_drafts_one():
+    class Counter(FakeContext):
+        @staticmethod
+        def next_logits(prefix: list[int]) -> np.ndarray:
+            logits = np.zeros(VOCAB)
+            logits[10 + len(prefix) % 30] = 1.0  # counts up; the prompt follows each count with a 0
+            return logits
+
+    prompt = [t for count in range(10, 40) for t in (count, 0)]  # every draft is [0, …]: always rejected
+    for back_off, width in [(True, 2), (False, 4)]:
+        ctx, stats = Counter(), LookupStats()
+        prefill(ctx, prompt)
+        take(lookup_greedy_tokens(ctx, prompt, n_draft=3, back_off=back_off, stats=stats), 12)
+        assert stats.accepted == 0 and ctx.batches[0] == 4  # the first batch drafts the full 3
+        assert ctx.batches[1:6] == [width] * 5  # then one draft token per batch (the full 3 without back-off)
 
 
 def test_prefill_reuses_the_cached_prefix_but_evaluates_the_last_token():
@@ -159,6 +177,19 @@ def test_the_lm_option_reaches_the_request_only_when_not_plain():
     assert make_lm("local/gemma-3-270m", decoder="lookup").kwargs["decoder"] == "lookup"
     with pytest.raises(ValueError, match="local/ models only"):
         make_lm("openai/gpt-4o-mini", decoder="lookup")
+
+
+def test_a_lookup_engine_builds_a_flash_attention_context_unless_told_otherwise(monkeypatch):
+    from worldevolver.lm.llama_engine import LocalEngine, LocalModelError
+
+    monkeypatch.delenv("WORLDEVOLVER_LOCAL_FLASH_ATTN", raising=False)
+    assert LocalEngine("gemma-3-270m", decoder="lookup").flash_attn
+    assert not LocalEngine("gemma-3-270m", decoder="plain").flash_attn
+    assert not LocalEngine("gemma-3-270m", decoder="lookup", flash_attn=False).flash_attn
+    monkeypatch.setenv("WORLDEVOLVER_LOCAL_FLASH_ATTN", "0")
+    assert not LocalEngine("gemma-3-270m", decoder="lookup").flash_attn
+    with pytest.raises(LocalModelError, match="n_draft must be in"):
+        LocalEngine("gemma-3-270m", n_draft=7)
 
 
 def test_an_unknown_decoder_is_a_one_line_error():

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 from test_planning_loop import FakeEnv, ScriptedAgent, ScriptedWorldModel
 
 from worldevolver.evals.cli_plan import register as register_plan
@@ -22,9 +23,9 @@ from worldevolver.programs.planning import run_episode
 from worldevolver.signatures.adapters import parse_foresight
 
 DATA = Path(__file__).parent / "fixtures" / "alfworld_small.json"
-SHARED = ("k_episodic", "k_semantic", "history_turns", "card_state_words", "embedder", "embedder_api_base",
-          "rawm_key", "retrieved_token_budget", "rules_token_budget", "rules_overflow", "token_counter",
-          "paragraph_stop", "run_seed")
+SHARED = ("k_episodic", "k_semantic", "history_turns", "card_state_words", "card_observation_words",
+          "memo_min_agree", "decoder", "embedder", "embedder_api_base", "rawm_key", "retrieved_token_budget",
+          "rules_token_budget", "rules_overflow", "token_counter", "paragraph_stop", "run_seed")
 
 
 def test_predict_and_plan_share_one_world_model_option_set():
@@ -35,13 +36,33 @@ def test_predict_and_plan_share_one_world_model_option_set():
     register_predict(subparsers)
     register_plan(subparsers)
     flags = ["--k-episodic", "3", "--k-semantic", "2", "--history-turns", "1", "--embedder", "none",
-             "--rawm-key", "state-action-next", "--card-state-words", "7"]
+             "--rawm-key", "state-action-next", "--card-state-words", "7", "--card-observation-words", "20",
+             "--memo-min-agree", "1", "--decoder", "lookup"]
     plan = model_from_args(PlanConfig, parser.parse_args(["plan", "--env", "alfworld", *flags]))
     predict = model_from_args(PredictConfig, parser.parse_args(["predict", "--data", "d", "--env", "alfworld",
                                                                 *flags]))
     for name in SHARED:
         assert getattr(plan, name) == getattr(predict, name), name
     assert (plan.k_episodic, plan.k_semantic, plan.history_turns, plan.rawm_key) == (3, 2, 1, "state-action-next")
+    assert (plan.card_observation_words, plan.memo_min_agree, plan.decoder) == (20, 1, "lookup")
+
+
+def test_card_and_memo_options_reach_the_world_model(tmp_path):
+    config = PredictConfig(data=str(DATA), env="alfworld", method="worldevolver-memo", model="fake/model",
+                           preset="fast", card_observation_words=9, memo_min_agree=1, out=str(tmp_path / "run"))
+    from worldevolver.evals.predict import PredictRun
+
+    wm = PredictRun(config).build_program(load_word2world(DATA).trajectories)
+    assert (wm.config.card_observation_words, wm.config.memo_min_agree) == (9, 1)
+    assert "card_observation_words" not in PredictConfig(data=str(DATA), env="alfworld").world_model_settings()
+
+
+def test_the_lookup_decoder_is_refused_for_a_served_model():
+    from worldevolver.lm.factory import make_lm
+
+    assert make_lm("local/gemma-3-270m", decoder="lookup").kwargs["decoder"] == "lookup"
+    with pytest.raises(ValueError, match="local/ models only"):
+        make_lm("openai/gpt-4o-mini", decoder=PredictConfig(data="d", env="alfworld", decoder="lookup").decoder)
 
 
 def test_plan_builds_its_world_model_with_those_options(tmp_path):

@@ -13,15 +13,17 @@ Environment settings: ``WORLDEVOLVER_LOCAL_THREADS`` (default 1: one thread is
 faster than two when the other core is busy), ``WORLDEVOLVER_LOCAL_N_CTX``
 (default 8192), ``WORLDEVOLVER_LOCAL_DECODER`` (``plain``, the default, or ``lookup``: prompt-lookup
 decoding, :mod:`worldevolver.lm.lookup_decoding`; the LM option ``decoder`` overrides it per call),
-``WORLDEVOLVER_LOCAL_FLASH_ATTN`` (default 0: llama.cpp's flash attention off, as the engine always ran;
-1: on), ``WORLDEVOLVER_LLAMA_VERBOSE=1`` (keep llama.cpp's log lines).
+``WORLDEVOLVER_LOCAL_FLASH_ATTN`` (0: llama.cpp's flash attention off, as the engine always ran; 1: on;
+unset: on only when the engine's decoder or its first request's is ``lookup``),
+``WORLDEVOLVER_LLAMA_VERBOSE=1`` (keep llama.cpp's log lines).
 
 Prompt-lookup decoding needs flash attention: without it llama.cpp's CPU attention is not
 batch-invariant (the logits of a token differ by up to 0.5 whether it is evaluated alone or in
 a batch of two, measured on gemma-3-270m), so drafts verified in a batch would flip greedy
 choices; with flash attention the rows of a batch of up to 7 tokens equal single-token
 evaluation bit for bit (from 8 tokens on, another matrix kernel moves logits by up to 1.0), hence
-at most :data:`~worldevolver.lm.lookup_decoding.EXACT_DRAFT_TOKENS` = 6 draft tokens per batch. A
+at most :data:`~worldevolver.lm.lookup_decoding.EXACT_DRAFT_TOKENS` = 6 draft tokens per batch
+(:data:`~worldevolver.lm.lookup_decoding.DEFAULT_DRAFT_TOKENS` = 3 by default, the cheapest per token). A
 ``lookup`` call on a context without flash attention therefore decodes plainly.
 """
 
@@ -43,6 +45,7 @@ import numpy as np
 from worldevolver.lm.hardware import model_params_without_extra_bufts, use_extra_buffer_types
 from worldevolver.lm.lookup_decoding import (
     DECODERS,
+    DEFAULT_DRAFT_TOKENS,
     EXACT_DRAFT_TOKENS,
     LlamaContext,
     LookupStats,
@@ -121,7 +124,8 @@ class LocalEngine:
     """A lazily loaded llama.cpp model with a lock (llama.cpp contexts are not thread-safe)."""
 
     def __init__(self, name: str, n_ctx: int | None = None, n_threads: int | None = None, seed: int = 42,
-                 decoder: str | None = None, n_draft: int = EXACT_DRAFT_TOKENS, flash_attn: bool | None = None):
+                 decoder: str | None = None, n_draft: int = DEFAULT_DRAFT_TOKENS, back_off: bool = True,
+                 flash_attn: bool | None = None):
         if name not in LOCAL_MODELS:
             known = ", ".join(f"{PROVIDER}/{k}" for k in sorted(LOCAL_MODELS))
             raise LocalModelError(f"unknown local model {PROVIDER}/{name}; known: {known}")
@@ -135,15 +139,29 @@ class LocalEngine:
         self.decoder = decoder or os.environ.get("WORLDEVOLVER_LOCAL_DECODER", "plain")
         if self.decoder not in DECODERS:
             raise LocalModelError(f"unknown decoder {self.decoder!r}; choose one of {', '.join(DECODERS)}")
-        self.n_draft = n_draft
-        self.flash_attn = _env_flag("WORLDEVOLVER_LOCAL_FLASH_ATTN") if flash_attn is None else flash_attn
+        if not 0 <= n_draft <= EXACT_DRAFT_TOKENS:
+            raise LocalModelError(f"n_draft must be in [0, {EXACT_DRAFT_TOKENS}] (exact batches), got {n_draft}")
+        self.n_draft, self.back_off = n_draft, back_off
+        if flash_attn is None and "WORLDEVOLVER_LOCAL_FLASH_ATTN" in os.environ:
+            flash_attn = _env_flag("WORLDEVOLVER_LOCAL_FLASH_ATTN")
+        self._flash_attn = flash_attn  # None: decided when the context is built (on for a lookup decoder)
         self.lookup_stats = LookupStats()
         self.prompt_tokens_seen = 0
         self.prompt_tokens_reused = 0
 
     @property
+    def flash_attn(self) -> bool:
+        """Whether the context runs llama.cpp's flash attention (which exact lookup decoding needs).
+
+        Unless the constructor or ``WORLDEVOLVER_LOCAL_FLASH_ATTN`` decided it, it is decided when the
+        context is built: on when the engine's decoder or the first request's is ``lookup``, else off.
+        """
+        return bool(self._flash_attn) if self._flash_attn is not None else self.decoder == "lookup"
+
+    @property
     def llm(self):
         if self._llm is None:
+            self._flash_attn = self.flash_attn
             self._llm = self._load()
         return self._llm
 
@@ -194,6 +212,8 @@ class LocalEngine:
         if decoder not in DECODERS:
             raise ValueError(f"unknown decoder {decoder!r}; choose one of {', '.join(DECODERS)}")
         with self._lock:
+            if self._llm is None and self._flash_attn is None and decoder == "lookup":
+                self._flash_attn = True  # the first request asks for lookup: build an exact context
             llm = self.llm
             start = time.perf_counter()
             prompt_ids = llm.tokenize(prompt.encode("utf-8"), add_bos=add_bos, special=True)
@@ -213,7 +233,8 @@ class LocalEngine:
             if decoder == "lookup" and temperature <= 0 and grammar is None and self.flash_attn:
                 context = LlamaContext(llm)
                 prefill(context, prompt_ids)
-                stream = lookup_greedy_tokens(context, prompt_ids, n_draft=self.n_draft, stats=stats)
+                stream = lookup_greedy_tokens(context, prompt_ids, n_draft=self.n_draft, back_off=self.back_off,
+                                              stats=stats)
             else:
                 stream = _plain_tokens(llm, prompt_ids, temperature, top_p, grammar)
             text, token_texts, logprobs, finish = _consume(llm, stream, list(stop or []), max_tokens)
