@@ -19,6 +19,9 @@ Rendering keeps rules with ``e > 0`` ranked by evidence (desc), then recency
 (``updated_step`` desc: the last step a rule was emitted or credited), then key, and adds the
 rule lines that fit the token budget: one that does not fit is skipped and the next tried (the
 authors' code; ``overflow="stop"`` ends the list there instead, as this project did before).
+``order="stable"`` renders the same visible rules in the order they were created and without
+their scores, so the block's text changes only when a rule appears or is hidden, not with every
+credit: a prompt laid out stable-first then reuses the KV cache of the whole block.
 
 Per step: :meth:`~SemanticMemory.render` (keeping the shown keys), then, with the real
 observation, :meth:`~SemanticMemory.credit` and, when ``g(ô) ≠ g(o)``, :meth:`~SemanticMemory.add_mismatch`.
@@ -285,19 +288,24 @@ class SemanticMemory:
         visible = [r for r in self._rules.values() if r.visible]
         return sorted(visible, key=lambda r: (-r.evidence, -r.updated_step, r.key))
 
-    def render(self, token_budget: int | None = None, overflow: str = "skip") -> RenderedRules:
+    def render(self, token_budget: int | None = None, overflow: str = "skip",
+               order: str = "ranked") -> RenderedRules:
         """Render the ``## Frame Axioms and Persistence Rules`` block (``text=''`` when nothing is shown).
 
-        Rule lines are added in rank order while they fit the budget (header included); a line that
-        does not fit is skipped (``overflow="stop"``: it ends the list). ``skipped`` counts those left out.
+        Rule lines are added in rank order (``order="stable"``: creation order, no scores) while they
+        fit the budget (header included); a line that does not fit is skipped (``overflow="stop"``: it
+        ends the list). ``skipped`` counts those left out.
         """
+        if order not in ("ranked", "stable"):
+            raise ValueError(f"order must be ranked or stable, got {order!r}")
         budget = self.token_budget if token_budget is None else token_budget
         used = self.count_tokens(RULES_HEADER)
         lines: list[str] = []
         keys: list[str] = []
-        ranked = self.ranked()
+        ranked = self.ranked() if order == "ranked" else [r for r in self._rules.values() if r.visible]
         for index, rule in enumerate(ranked):
-            line = f"Rule {len(keys) + 1}: {rule.text} (evidence {rule.evidence:.2f})"
+            score = f" (evidence {rule.evidence:.2f})" if order == "ranked" else ""
+            line = f"Rule {len(keys) + 1}: {rule.text}{score}"
             cost = self.count_tokens(line)
             if budget is not None and used + cost > budget:
                 if overflow == "stop":

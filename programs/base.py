@@ -48,6 +48,9 @@ class WorldModelConfig(BaseModel):
     rules_token_budget: int | None = Field(400, description="token cap of the rules block (none: every visible rule)")
     rules_overflow: Literal["skip", "stop"] = Field(
         "skip", description="a rule that does not fit the cap: skip it and try the next (the authors' code) or stop")
+    rules_order: Literal["ranked", "stable"] = Field(
+        "ranked", description="rules by evidence with their scores (the paper), or in creation order without "
+                              "scores (stable: the block changes only when a rule appears or hides)")
     retrieved_token_budget: int | None = Field(
         1500, description="token cap of the retrieved cards, lowest-ranked dropped first (none: all k_ME)")
     token_counter: Literal["approx", "backbone"] = Field(

@@ -158,7 +158,7 @@ class RuleGrounder:
 
     def context(self, query: Query) -> tuple[str, Grounding]:
         rendered = self.memory.render(token_budget=self.config.rules_token_budget,
-                                      overflow=self.config.rules_overflow)
+                                      overflow=self.config.rules_overflow, order=self.config.rules_order)
         hits = ["rules_token_budget"] if rendered.skipped else []
         return rendered.text, Grounding(rule_keys=list(rendered.keys), budget_hits=hits)
 

@@ -108,6 +108,26 @@ def test_render_order_format_and_budget():
     assert budgeted.render().keys == ["b"] and budgeted.render(token_budget=100).keys == ["b", "c"]
     words = SemanticMemory(critic, count_tokens=lambda s: len(s.split()))
     assert words.count_tokens("a b c") == 3
+
+
+def test_stable_order_renders_creation_order_without_scores_and_ignores_credit():
+    critic = ScriptedCritic([RuleProposal(key="b", text="Rule b."), RuleProposal(key="a", text="Rule a.")],
+                            [RuleProposal(key="c", text="Rule c.")])
+    mem = SemanticMemory(critic)
+    mem.add_mismatch(mm(0), step=5)
+    before = mem.render(order="stable")
+    assert before.text == f"{RULES_HEADER}\nRule 1: Rule b.\nRule 2: Rule a."
+    mem.credit(["a"], matched=True, step=6)
+    mem.credit(["a", "b"], matched=False, step=6)  # a 1.5, b 0.5
+    assert mem.render(order="stable").text == before.text  # scores moved, the block did not
+    assert mem.render().keys == ["a", "b"]  # ranked: a now leads
+    mem.add_mismatch(mm(1), step=7)
+    after = mem.render(order="stable")
+    assert after.keys == ["b", "a", "c"] and after.text.startswith(before.text)  # a new rule only appends
+    mem.credit(["b"], matched=False, step=8)  # b hidden (evidence <= 0)
+    assert mem.render(order="stable").keys == ["a", "c"]
+    with pytest.raises(ValueError, match="ranked or stable"):
+        mem.render(order="random")
     assert approx_tokens("one two three") == 4
 
 
