@@ -77,8 +77,10 @@ def main() -> None:
     parser.add_argument("--data", default=None, help="a Word2World file or a shipped set (scienceworld-test-long, …)")
     parser.add_argument("--settings", default="", help="world-model settings as k=v,k=v (e.g. k_episodic=1)")
     parser.add_argument("--variant", action="append", default=[],
-                        help="LABEL:k=v,k=v adds the cells METHOD[LABEL] (for each of --variant-methods) with these "
-                             "settings on top of --settings, e.g. obs12:card_observation_words=12; repeatable")
+                        help="[METHOD+METHOD/]LABEL:k=v,k=v adds the cells METHOD[LABEL] (for the methods named, "
+                             "else each of --variant-methods) with these settings on top of --settings, e.g. "
+                             "obs12:card_observation_words=12 or worldevolver-memo/agree1:memo_min_agree=1; "
+                             "repeatable")
     parser.add_argument("--variant-methods", default="worldevolver,worldevolver-memo")
     args = parser.parse_args()
     signal.signal(signal.SIGINT, signal.default_int_handler)  # also when started in the background
@@ -98,7 +100,8 @@ def main() -> None:
         variants[m] = (m, settings)
     for spec_text in args.variant:
         label, _, extra = spec_text.partition(":")
-        for m in args.variant_methods.split(","):
+        targets, _, label = label.rpartition("/")
+        for m in (targets.split("+") if targets else args.variant_methods.split(",")):
             variants[f"{m}[{label}]"] = (m, {**settings, **_settings(extra)})
     methods = list(variants)
     library = build_rawm_library(loaded.trajectories, make_embedder("minilm")) if "rawm-phi" in methods else None
@@ -175,6 +178,10 @@ def main() -> None:
                      if x.mean_logprob is not None and y.mean_logprob is not None]
             same.append([m, _ratio(wall[m, ref], wall[m, other]), f"{identical}/{len(a)}", max(diffs, default=0.0)])
         print(table(["method", f"speed-up {ref}/{other}", "identical predictions", "max |Δ mean log-prob|"], same))
+    ratios = [[m, d, _ratio(wall[m, d], wall["zero-shot", d]), _ratio(cpu[m, d], cpu["zero-shot", d])]
+              for m, d in cells if m != "zero-shot" and ("zero-shot", d) in wall and m != "retrieval-copy"]
+    if ratios:
+        print(table(["method", "decoder", "wall / zero-shot", "CPU / zero-shot"], ratios))
     for d in decoders:
         base = wall.get(("zero-shot", d)) or float("nan")
         print(f"{d}: ratio_worldevolver_vs_zero_shot={_ratio(wall.get(('worldevolver', d), float('nan')), base):.3f} "
