@@ -197,6 +197,8 @@ def world_model_for(method: str, lm: Any, spec: EnvSpec, *, preset: str, setting
         extra["corruption_rate"] = corruption_rate
     if "seed" in wanted:  # the noisy oracle's corruption draws
         extra["seed"] = seed
+    if "canonical" in wanted:
+        extra["canonical"] = spec.canonical_action
     return build_world_model(method, lm, config, preset=preset, parser=spec.factorizer, library=library, **extra)
 
 

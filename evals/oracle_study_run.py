@@ -134,7 +134,7 @@ class OracleStudyRun:
         if name in ORACLES:  # the shadow simulator is built as the transition set was
             extra: dict[str, Any] = {"make_env": self._make_env or (lambda: self.spec.make(**self.spec.builder_kwargs))}
             if name == "noisy-oracle":
-                extra["corruption_rate"] = cfg.corruption_rate
+                extra.update(corruption_rate=cfg.corruption_rate, canonical=self.spec.canonical_action)
             config = WorldModelConfig(env_name=self.spec.display_name, **settings)
             return build_world_model(name, None, config, preset=cfg.preset, parser=self.spec.factorizer, **extra)
         library = None

@@ -80,7 +80,7 @@ METHODS: dict[str, Method] = {
     "retrieval-copy": Method(RetrievalCopy, grounders=("episodic",),
                              description="no LLM: the top-1 episodic match's next observation (a floor)"),
     "oracle": Method(OracleWorldModel, options=("make_env",), description="the true next observation"),
-    "noisy-oracle": Method(NoisyOracleWorldModel, options=("make_env", "corruption_rate", "seed"),
+    "noisy-oracle": Method(NoisyOracleWorldModel, options=("make_env", "corruption_rate", "seed", "canonical"),
                            description="the true observation, corrupted at a seeded rate"),
 }
 

@@ -27,6 +27,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from worldevolver.programs.base import Foresight, Grounder, Query, WorldModelConfig, WorldModelProgram
+from worldevolver.text import normalize
 
 NO_EFFECT = "Nothing happens."
 
@@ -122,16 +123,23 @@ class OracleWorldModel(WorldModelProgram):
 
 
 class NoisyOracleWorldModel(OracleWorldModel):
-    """The oracle with a seeded corruption rate (see module docstring)."""
+    """The oracle with a seeded corruption rate (see module docstring).
+
+    Args:
+        canonical: the environment's canonical command form (the runner passes its spec's), so that a
+            "different" admissible action is never the query's own in another wording (ALFWorld's
+            ``put X in/on Y`` is the engine's ``move X to Y``).
+    """
 
     def __init__(self, name: str, lm: Any = None, config: WorldModelConfig | None = None,
                  grounders: Sequence[Grounder] = (), *, make_env: Callable[[], Any], corruption_rate: float = 0.3,
-                 seed: int = 42):
+                 seed: int = 42, canonical: Callable[[str], str] = str.strip):
         super().__init__(name, lm, config, grounders, make_env=make_env)
         if not 0.0 <= corruption_rate <= 1.0:
             raise ValueError(f"corruption_rate must be in [0, 1], got {corruption_rate}")
         self.corruption_rate = corruption_rate
         self.seed = seed
+        self.canonical = canonical
 
     def _rng(self, query: Query) -> random.Random:
         key = f"{self.seed}|{query.trajectory_id}|{query.step}|{query.action}".encode()
@@ -142,7 +150,8 @@ class NoisyOracleWorldModel(OracleWorldModel):
         rng = self._rng(query)
         corrupted = rng.random() < self.corruption_rate
         if corrupted:
-            others = [a for a in admissible if a != query.action]
+            same = normalize(self.canonical(query.action))
+            others = [a for a in admissible if normalize(self.canonical(a)) != same]
             if others:
                 other = rng.choice(others)
                 history = [action for _, action in query.history]

@@ -292,3 +292,21 @@ def test_a_cell_that_cannot_start_stops_the_study_before_any_cell(data, tmp_path
     with pytest.raises(KeyError, match="no τ"):
         OracleStudyRun(config, agent=TwoCandidateAgent(), make_env=FakeEnv).run()
     assert not (tmp_path / "s" / "none").exists()
+
+
+def test_the_noisy_oracle_never_passes_off_the_query_in_another_wording_as_another_action():
+    from worldevolver.programs.base import Query
+    from worldevolver.programs.oracle import NoisyOracleWorldModel
+
+    class Worded(FakeEnv):
+        def admissible_actions(self) -> list[str]:
+            return ["move apple 1 to table 1"]  # the engine's wording of the query below
+
+    spec = get_spec("alfworld")
+    query = Query(observation="o", action="put apple 1 in/on table 1", trajectory_id="T1#0", step=2,
+                  history=[("o", "go to shelf 1"), ("o", "take apple 1 from shelf 1")])
+    raw = NoisyOracleWorldModel("noisy", make_env=Worded, corruption_rate=1.0)
+    canonical = NoisyOracleWorldModel("noisy", make_env=Worded, corruption_rate=1.0,
+                                      canonical=spec.canonical_action)
+    assert raw(query).prediction == "did move apple 1 to table 1 after 2 steps"  # the "corruption" is the truth
+    assert canonical(query).prediction == "Nothing happens."  # no other action: the no-effect reply
