@@ -19,9 +19,8 @@ Rendering keeps rules with ``e > 0`` ranked by evidence (desc), then recency
 (``updated_step`` desc: the last step a rule was emitted or credited), then key, and adds the
 rule lines that fit the token budget: one that does not fit is skipped and the next tried (the
 authors' code; ``overflow="stop"`` ends the list there instead, as this project did before).
-``order="stable"`` renders the same visible rules in the order they were created and without
-their scores, so the block's text changes only when a rule appears or is hidden, not with every
-credit: a prompt laid out stable-first then reuses the KV cache of the whole block.
+``order="stable"`` renders them in creation order without scores: the block then changes only when
+a rule appears or hides, not with every credit, so a stable-first prompt reuses its KV cache.
 
 Per step: :meth:`~SemanticMemory.render` (keeping the shown keys), then, with the real
 observation, :meth:`~SemanticMemory.credit` and, when ``g(ô) ≠ g(o)``, :meth:`~SemanticMemory.add_mismatch`.
@@ -299,9 +298,7 @@ class SemanticMemory:
         if order not in ("ranked", "stable"):
             raise ValueError(f"order must be ranked or stable, got {order!r}")
         budget = self.token_budget if token_budget is None else token_budget
-        used = self.count_tokens(RULES_HEADER)
-        lines: list[str] = []
-        keys: list[str] = []
+        used, lines, keys = self.count_tokens(RULES_HEADER), [], []
         ranked = self.ranked() if order == "ranked" else [r for r in self._rules.values() if r.visible]
         for index, rule in enumerate(ranked):
             score = f" (evidence {rule.evidence:.2f})" if order == "ranked" else ""
