@@ -179,7 +179,7 @@ def main() -> None:
             same.append([m, _ratio(wall[m, ref], wall[m, other]), f"{identical}/{len(a)}", max(diffs, default=0.0)])
         print(table(["method", f"speed-up {ref}/{other}", "identical predictions", "max |Δ mean log-prob|"], same))
     ratios = [[m, d, _ratio(wall[m, d], wall["zero-shot", d]), _ratio(cpu[m, d], cpu["zero-shot", d])]
-              for m, d in cells if m != "zero-shot" and ("zero-shot", d) in wall and m != "retrieval-copy"]
+              for m, d in cells if m not in ("zero-shot", "retrieval-copy") and ("zero-shot", d) in wall]
     if ratios:
         print(table(["method", "decoder", "wall / zero-shot", "CPU / zero-shot"], ratios))
     for d in decoders:
