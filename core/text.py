@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import re
 from collections import Counter
+from collections.abc import Callable
 
 _TOKEN_RE = re.compile(r"[a-z0-9]+")
 _PREFIX_RE = re.compile(r"^\s*prediction\s*:\s*", re.IGNORECASE)
@@ -28,6 +29,11 @@ def strip_prediction_prefix(text: str) -> str:
 def normalize(text: str) -> str:
     """Exact-match normal form: strip ``Prediction:``, collapse whitespace, lowercase."""
     return _SPACE_RE.sub(" ", strip_prediction_prefix(text)).strip().lower()
+
+
+def same_command(a: str, b: str, canonical: Callable[[str], str] = str.strip) -> bool:
+    """Whether two commands are one: their ``canonical`` forms (an environment's) match after :func:`normalize`."""
+    return normalize(canonical(a)) == normalize(canonical(b))
 
 
 def overlap_counts(prediction: str, reference: str) -> tuple[int, int, int]:

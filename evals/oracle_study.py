@@ -50,7 +50,7 @@ from worldevolver.programs.agents import CHECK_VALID_ACTIONS, AgentDecision, Age
 from worldevolver.programs.base import Foresight, Query, UpdateReport
 from worldevolver.programs.methods import PRESET_BUDGETS, PresetChoice, method_of
 from worldevolver.programs.oracle import OracleWorldModel
-from worldevolver.text import normalize
+from worldevolver.text import normalize, same_command
 
 STEPS = "steps.jsonl"
 ORACLES = ("oracle", "noisy-oracle")
@@ -176,7 +176,7 @@ def view_of(spec: EnvSpec, trajectory: Trajectory, step: TransitionStep) -> Agen
 
 def same_action(spec: EnvSpec, a: str, b: str) -> bool:
     """Normalised exact match of two commands in the environment's canonical form."""
-    return normalize(spec.canonical_action(a)) == normalize(spec.canonical_action(b))
+    return same_command(a, b, spec.canonical_action)
 
 
 def query_of(step: TransitionStep, action: str, trajectory_id: str) -> Query:

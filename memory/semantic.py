@@ -299,19 +299,19 @@ class SemanticMemory:
             raise ValueError(f"order must be ranked or stable, got {order!r}")
         budget = self.token_budget if token_budget is None else token_budget
         used, lines, keys = self.count_tokens(RULES_HEADER), [], []
-        ranked = self.ranked() if order == "ranked" else [r for r in self._rules.values() if r.visible]
-        for index, rule in enumerate(ranked):
+        rules = self.ranked() if order == "ranked" else [r for r in self._rules.values() if r.visible]
+        for index, rule in enumerate(rules):
             score = f" (evidence {rule.evidence:.2f})" if order == "ranked" else ""
             line = f"Rule {len(keys) + 1}: {rule.text}{score}"
             cost = self.count_tokens(line)
             if budget is not None and used + cost > budget:
                 if overflow == "stop":
-                    return self._block(lines, keys, len(ranked) - index)
+                    return self._block(lines, keys, len(rules) - index)
                 continue
             used += cost
             lines.append(line)
             keys.append(rule.key)
-        return self._block(lines, keys, len(ranked) - len(keys))
+        return self._block(lines, keys, len(rules) - len(keys))
 
     @staticmethod
     def _block(lines: list[str], keys: list[str], skipped: int) -> RenderedRules:

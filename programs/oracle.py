@@ -27,7 +27,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from worldevolver.programs.base import Foresight, Grounder, Query, WorldModelConfig, WorldModelProgram
-from worldevolver.text import normalize
+from worldevolver.text import same_command
 
 NO_EFFECT = "Nothing happens."
 
@@ -150,8 +150,7 @@ class NoisyOracleWorldModel(OracleWorldModel):
         rng = self._rng(query)
         corrupted = rng.random() < self.corruption_rate
         if corrupted:
-            same = normalize(self.canonical(query.action))
-            others = [a for a in admissible if normalize(self.canonical(a)) != same]
+            others = [a for a in admissible if not same_command(a, query.action, self.canonical)]
             if others:
                 other = rng.choice(others)
                 history = [action for _, action in query.history]
