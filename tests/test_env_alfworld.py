@@ -118,6 +118,47 @@ def test_planner_expert(cache):
         assert result.won
 
 
+def test_planner_plans_are_alfworlds_and_memoised(cache, monkeypatch):
+    """The memoised plans equal ALFWorld's own planner expert's, on and off the plan; a state
+    seen before (a second trial, a repeated look) is not planned again."""
+    import textworld
+    from alfworld.agents.environment.alfred_tw_env import (
+        AlfredDemangler,
+        AlfredExpert,
+        AlfredExpertType,
+        AlfredInfos,
+    )
+
+    from worldevolver.evals.envs.alfworld import env as alfworld_env
+    from worldevolver.evals.envs.alfworld.commands import to_engine_command
+
+    monkeypatch.setattr(alfworld_env, "PLANS", alfworld_env.PlanMemo(size=64))
+    with get_env("alfworld", expert="planner") as env:
+        tid = env.list_tasks("valid_seen")[0]
+        start = env.reset(tid)
+        infos = textworld.EnvInfos(won=True, admissible_commands=True, facts=True)
+        wrappers = [AlfredDemangler(shuffle=False), AlfredInfos, AlfredExpert(expert_type=AlfredExpertType.PLANNER)]
+        reference = textworld.start(str(env.games.game_file(tid)), infos, wrappers=wrappers)
+        try:
+            assert start.expert_plan == reference.reset()["extra.expert_plan"]
+            off_plan = [a for a in start.admissible_actions if a not in (start.expert_plan[0], "look")][0]
+            for action in ["look", off_plan, "look", "look", *start.expert_plan]:
+                ours = env.step(action)
+                theirs, _, _ = reference.step(to_engine_command(action))
+                assert ours.expert_plan == theirs["extra.expert_plan"]
+                if ours.done:
+                    break
+        finally:
+            reference.close()
+        planned = len(alfworld_env.PLANS._plans)
+        pddl_state = type(env._env.unwrapped._pddl_state)
+        monkeypatch.setattr(pddl_state, "replan", lambda *_: pytest.fail("replanned a known state"))
+        assert env.reset(tid).expert_plan == start.expert_plan
+        env.step("look")
+        env.step("look")
+        assert len(alfworld_env.PLANS._plans) == planned
+
+
 def test_errors(env, cache, tmp_path, monkeypatch):
     with get_env("alfworld") as fresh, pytest.raises(EnvNotResetError):
         fresh.step("look")

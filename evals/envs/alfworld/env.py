@@ -12,6 +12,7 @@ candidate already meets a condition, and it is 1.0 exactly when the game is won)
 from __future__ import annotations
 
 import json
+from collections import OrderedDict
 from typing import Any
 
 from worldevolver.evals.envs.alfworld.commands import goal_from_observation, task_type_from_path, to_engine_command
@@ -24,6 +25,34 @@ from worldevolver.memory.parsers.alfworld import BANNER
 EXPERTS = ("walkthrough", "planner")
 PROGRESS_MODES = ("goal", "binary")
 _BOOKKEEPING = frozenset({"checked", "not_atlocation"})
+PLAN_MEMO_SIZE = 4096
+
+
+class PlanMemo:
+    """The planner's plans by (game, PDDL state), shared by every env of a process.
+
+    Fast Downward is deterministic, so a plan is a pure function of the game and the state:
+    a memoised plan is the one the planner would return. Trials of a game start from the
+    same state and mostly follow the same plan, and a long plan costs the planner tens of
+    seconds (``pick_two_obj_and_place``), so a grid worker plans each state once.
+    """
+
+    def __init__(self, size: int = PLAN_MEMO_SIZE) -> None:
+        self.size, self._plans = size, OrderedDict()
+
+    def get(self, key: tuple) -> list[str] | None:
+        plan = self._plans.get(key)
+        if plan is not None:
+            self._plans.move_to_end(key)
+        return plan
+
+    def put(self, key: tuple, plan: list[str]) -> None:
+        self._plans[key] = plan
+        if len(self._plans) > self.size:
+            self._plans.popitem(last=False)
+
+
+PLANS = PlanMemo()
 
 
 def strip_banner(feedback: str) -> str:
@@ -41,7 +70,8 @@ class AlfWorldEnv(TextEnv):
         data_root: a game folder or ``alfworld-download`` tree; default ``$ALFWORLD_DATA``,
             else the packaged archive.
         expert: ``"walkthrough"`` (the plan stored in the game file) or ``"planner"``
-            (Fast Downward replanning each step, ``AlfredExpertType.PLANNER``; slower).
+            (Fast Downward replanning each step, as ``AlfredExpertType.PLANNER``; slower,
+            memoised in :data:`PLANS`).
         progress: ``"goal"`` (fraction of goal conditions) or ``"binary"`` (win only).
     """
 
@@ -62,6 +92,7 @@ class AlfWorldEnv(TextEnv):
         self._gamefile: str | None = None
         self._state: Any = None
         self._task_id: str | None = None
+        self._plan: list[str] = []
 
     def list_tasks(self, split: str) -> list[str]:
         """Sorted game ids of ``split`` (train, valid_seen, valid_unseen)."""
@@ -69,12 +100,7 @@ class AlfWorldEnv(TextEnv):
 
     def _open(self, gamefile: str) -> None:
         import textworld
-        from alfworld.agents.environment.alfred_tw_env import (
-            AlfredDemangler,
-            AlfredExpert,
-            AlfredExpertType,
-            AlfredInfos,
-        )
+        from alfworld.agents.environment.alfred_tw_env import AlfredDemangler, AlfredInfos
 
         if self._env is not None and self._gamefile == gamefile:
             return
@@ -82,11 +108,18 @@ class AlfWorldEnv(TextEnv):
         infos = textworld.EnvInfos(
             won=True, admissible_commands=True, facts=True, extras=["gamefile", "walkthrough"]
         )
-        wrappers = [AlfredDemangler(shuffle=False), AlfredInfos]
-        if self.expert == "planner":
-            wrappers.append(AlfredExpert(expert_type=AlfredExpertType.PLANNER))
-        self._env = textworld.start(gamefile, infos, wrappers=wrappers)
+        self._env = textworld.start(gamefile, infos, wrappers=[AlfredDemangler(shuffle=False), AlfredInfos])
         self._gamefile = gamefile
+
+    def _replan(self) -> None:
+        """The planner's plan from the current state (memoised; what ``policy_commands`` gives)."""
+        key = (self._gamefile, frozenset(map(str, self._state["_facts"])))
+        plan = PLANS.get(key)
+        if plan is None:
+            engine = self._env.unwrapped  # TextWorld's PddlEnv: the call its _gather_infos makes
+            plan = list(engine._pddl_state.replan(engine._entity_infos))
+            PLANS.put(key, plan)
+        self._plan = list(plan)
 
     def reset(self, task: str) -> EnvReset:
         """Start the game ``task``; the observation is the room description and the task line.
@@ -99,6 +132,8 @@ class AlfWorldEnv(TextEnv):
         if self.progress_mode == "goal":
             self._goal = load_goal(json.loads(path.read_text()).get("pddl_problem", ""))
         self._state = self._env.reset()
+        if self.expert == "planner":
+            self._replan()
         self._task_id = str(task)
         observation = strip_banner(self._state.feedback)
         return EnvReset(
@@ -121,6 +156,8 @@ class AlfWorldEnv(TextEnv):
         self._require_episode()
         command = to_engine_command(validate_action(action))
         self._state, _score, done = self._env.step(command)
+        if self.expert == "planner":
+            self._replan()
         won = bool(self._state["won"])
         return EnvStep(
             action=command,
@@ -179,7 +216,7 @@ class AlfWorldEnv(TextEnv):
         """Walkthrough expert: the stored plan from the start; planner: a plan from now."""
         self._require_episode()
         if self.expert == "planner":
-            return list(self._state.get("extra.expert_plan") or [])
+            return list(self._plan)
         return self.walkthrough()
 
     def facts(self) -> frozenset[str]:
