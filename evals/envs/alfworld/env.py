@@ -11,6 +11,7 @@ candidate already meets a condition, and it is 1.0 exactly when the game is won)
 
 from __future__ import annotations
 
+import hashlib
 import json
 from collections import OrderedDict
 from typing import Any
@@ -29,7 +30,7 @@ PLAN_MEMO_SIZE = 4096
 
 
 class PlanMemo:
-    """The planner's plans by (game, PDDL state), shared by every env of a process.
+    """The planner's plans by (game, digest of the PDDL facts), shared by every env of a process.
 
     Fast Downward is deterministic, so a plan is a pure function of the game and the state:
     a memoised plan is the one the planner would return. Trials of a game start from the
@@ -113,7 +114,8 @@ class AlfWorldEnv(TextEnv):
 
     def _replan(self) -> None:
         """The planner's plan from the current state (memoised; what ``policy_commands`` gives)."""
-        key = (self._gamefile, frozenset(map(str, self._state["_facts"])))
+        facts = "\n".join(sorted(map(str, self._state["_facts"])))
+        key = (self._gamefile, hashlib.blake2b(facts.encode(), digest_size=16).digest())
         plan = PLANS.get(key)
         if plan is None:
             engine = self._env.unwrapped  # TextWorld's PddlEnv: the call its _gather_infos makes
