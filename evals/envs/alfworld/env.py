@@ -41,13 +41,13 @@ class PlanMemo:
     def __init__(self, size: int = PLAN_MEMO_SIZE) -> None:
         self.size, self._plans = size, OrderedDict()
 
-    def get(self, key: tuple) -> list[str] | None:
+    def get(self, key: tuple) -> tuple[str, ...] | None:
         plan = self._plans.get(key)
         if plan is not None:
             self._plans.move_to_end(key)
         return plan
 
-    def put(self, key: tuple, plan: list[str]) -> None:
+    def put(self, key: tuple, plan: tuple[str, ...]) -> None:
         self._plans[key] = plan
         if len(self._plans) > self.size:
             self._plans.popitem(last=False)
@@ -93,7 +93,7 @@ class AlfWorldEnv(TextEnv):
         self._gamefile: str | None = None
         self._state: Any = None
         self._task_id: str | None = None
-        self._plan: list[str] = []
+        self._plan: tuple[str, ...] = ()
 
     def list_tasks(self, split: str) -> list[str]:
         """Sorted game ids of ``split`` (train, valid_seen, valid_unseen)."""
@@ -119,9 +119,9 @@ class AlfWorldEnv(TextEnv):
         plan = PLANS.get(key)
         if plan is None:
             engine = self._env.unwrapped  # TextWorld's PddlEnv: the call its _gather_infos makes
-            plan = list(engine._pddl_state.replan(engine._entity_infos))
+            plan = tuple(engine._pddl_state.replan(engine._entity_infos))
             PLANS.put(key, plan)
-        self._plan = list(plan)
+        self._plan = plan
 
     def reset(self, task: str) -> EnvReset:
         """Start the game ``task``; the observation is the room description and the task line.
