@@ -199,7 +199,7 @@ class PredictRun:
         trajectories = ordered_trajectories(loaded.trajectories, run_order_seed(cfg.order_seed, cfg.run_seed))
 
         # Resume from the last checkpoint (identity, records and memories verified), or start the run.
-        self.run_dir.start(cfg, data=resolve_data(cfg.data), memory=cfg.memory)
+        self.run_dir.start(cfg, data=resolve_data(cfg.data), memory=cfg.memory, program=cfg.program)
         program = self.build_program(loaded.trajectories)
         done_trajectories = int(self.run_dir.progress.get("trajectories_done", 0))
         records, writer = self.run_dir.resume_records(TRANSITIONS, TransitionRecord)

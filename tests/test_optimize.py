@@ -81,6 +81,19 @@ def test_a_finished_compile_is_skipped_and_other_settings_refused(tmp_path, prov
     assert main([*args, "--max-demos", "2", "--force-new"]) == 0
 
 
+def test_a_run_refuses_to_resume_with_a_changed_program(tmp_path, provider, capsys):
+    """The program file's contents, not only its path, are part of a run's identity."""
+    assert main(optimize(tmp_path, "alfworld", "--method", "worldevolver", "--optimizer", "labeled",
+                         "--max-demos", "2")) == 0
+    assert main(predict(tmp_path, "alfworld", "worldevolver", "state.json")) == 0
+    assert main(predict(tmp_path, "alfworld", "worldevolver", "state.json")) == 0  # same program: resumes
+    assert main(optimize(tmp_path, "alfworld", "--method", "worldevolver", "--optimizer", "labeled",
+                         "--max-demos", "1", "--force-new")) == 0
+    capsys.readouterr()
+    assert main(predict(tmp_path, "alfworld", "worldevolver", "state.json")) == 2
+    assert "program_sha256" in capsys.readouterr().err
+
+
 def test_predict_refuses_a_program_compiled_for_another_method(tmp_path, provider, capsys):
     assert main(optimize(tmp_path, "alfworld", "--method", "zero-shot", "--optimizer", "labeled")) == 0
     assert main(predict(tmp_path, "alfworld", "worldevolver", "state.json")) == 2
