@@ -226,6 +226,20 @@ def _folder(run: str | Path) -> Path:
     return path.parent if path.is_file() else path
 
 
+def budget_table(summaries: Sequence[PredictSummary | PlanSummary]) -> str | None:
+    """Budget hits (prompts or replies cut by a budget) and failed factorizations, for runs that had any."""
+    rows = ["| run | env | budget hits | failed factorizations |", "|---|---|---|---|"]
+    for s in summaries:
+        failed = (s.memory.factorization_failures if isinstance(s, PredictSummary)
+                  else s.factorization_failures)
+        hit = {name: count for name, count in s.budget_hits.items() if count}
+        if hit or failed:
+            label = _label(s) if isinstance(s, PredictSummary) else f"{s.agent} / {s.world_model}"
+            hits = ", ".join(f"{name} {count}" for name, count in sorted(hit.items())) or "–"
+            rows.append(f"| {label} | {s.env} | {hits} | {failed} |")
+    return "\n".join(rows) if len(rows) > 2 else None
+
+
 def render_report(folders: Sequence[str], plots_dir: str | None = None) -> tuple[str, list[Path]]:
     """The Markdown report of several runs and the plots written for it."""
     loaded = [(_folder(f), load_summary(f)) for f in folders]
@@ -249,6 +263,9 @@ def render_report(folders: Sequence[str], plots_dir: str | None = None) -> tuple
     if plan:
         parts += ["", "## Agent planning", planning_table(plan)]
         paths.append(plot_best_of_l(plan, out(PlanSummary)))
+    budgets = budget_table([*predict, *plan])
+    if budgets:
+        parts += ["", "## Budgets hit", budgets]
     studies = [s for _, s in loaded if isinstance(s, OracleStudySummary)]
     if studies:
         parts += ["", "## Oracle study (action accuracy vs teacher actions)", oracle_study_table(studies)]

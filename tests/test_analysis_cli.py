@@ -19,6 +19,7 @@ def test_predict_report_memory_round_trip(tmp_path, capsys):
     assert main(["report", str(out), "--plots", str(tmp_path / "plots")]) == 0
     text = capsys.readouterr().out
     assert "| retrieval-copy / fast | alfworld |" in text and "## Calibration" in text
+    assert "## Budgets hit" not in text  # retrieval-copy has no prompt
     assert (tmp_path / "plots" / "retention.png").stat().st_size > 1000
     assert (tmp_path / "plots" / "trajectory_em.png").stat().st_size > 1000
 
@@ -71,6 +72,7 @@ def test_report_renders_planning_runs(tmp_path, capsys):
                "progress_definition": "p", "best_of_l_curve": [0.5, 0.5], "by_task_type": {"pick": rates},
                "by_difficulty": {"": rates}, "grounding": 0.9, "exposure_rate": 0.2, "action_change_rate": 0.1,
                "agent_failures": 0, "tau": None, "log_tau": None, "config": {},
+               "factorization_failures": 1, "budget_hits": {"agent_history": 3, "wm_completion": 2},
                "overhead": {"agent_steps": 20.0, "wm_invocations_per_step": 1.1, "wm_llm_calls_per_step": 1.1,
                             "agent_llm_calls_per_step": 2.0, "llm_calls_per_step": 3.1, "retrieval_ms_per_call": 0.0,
                             "peak_wm_prompt_tokens": 100.0, "latency_s_per_step": 0.5}}
@@ -81,6 +83,8 @@ def test_report_renders_planning_runs(tmp_path, capsys):
     assert main(["report", str(run)]) == 0
     text = capsys.readouterr().out
     assert "| react | worldevolver | alfworld | 2 | 50.00 | [0.00, 100.00] | 50.00 | 75.00 | 90.00 | 10.00 |" in text
+    assert "## Budgets hit" in text
+    assert "| react / worldevolver | alfworld | agent_history 3, wm_completion 2 | 1 |" in text
     assert (run / "best_of_l.png").stat().st_size > 1000
 
 
