@@ -7,8 +7,9 @@
   actions (``query.history``) only when the episode left the path it is on (a revised or
   corrupted action, another task). One step per call while the agent keeps its drafts
   (results are memoised per (task, action sequence)). ALFWorld replays exactly; ScienceWorld
-  did not always (its golden oracle case: 14 of 16 real replies from reset-and-replay, 16 of
-  16 in lockstep), so following the episode is also the more faithful shadow.
+  did not always while its simulator kept one JVM across episodes (its golden oracle case: 14
+  of 16 real replies from reset-and-replay, 16 of 16 in lockstep); each episode now gets a
+  fresh JVM, which makes a replay the same world up to the simulator's residual timing effects.
 * ``noisy-oracle``: the true observation, except that with probability ``corruption_rate``
   (default 0.3) it returns the true next observation of a *different* admissible action
   (a plausible but wrong foresight), or ``Nothing happens.`` when there is none. The coin

@@ -63,13 +63,40 @@ def test_unknown_task_and_variation(env):
         env.variations("boil", "validation")
 
 
-def test_gold_path_cached_per_task(env):
+def test_gold_path_is_a_function_of_the_task(env):
     tid = f"boil:{env.variations('boil', 'dev')[0]}"
     env.reset(tid)
     plan = env.expert_plan()
     env.reset("find-plant:0")
     env.reset(tid)
     assert env.expert_plan() == plan
+
+
+THERMOMETER_TASK = "use-thermometer:1"
+THERMOMETER_ACTIONS = [  # the start of its gold path
+    "open door to hallway", "go to hallway", "open door to kitchen", "go to kitchen", "look around",
+    "pick up thermometer", "focus on thermometer in inventory", "open door to hallway", "go to hallway",
+    "open door to living room", "go to living room", "look around", "pick up unknown substance B",
+]
+
+
+def _episode(env, task, actions):
+    start = env.reset(task)
+    return [start.observation, *(env.step(a).observation for a in actions)]
+
+
+def test_an_episode_does_not_depend_on_earlier_episodes():
+    """Object order in observations follows the JVM's history; every episode gets a fresh JVM."""
+    with get_env("scienceworld", step_limit=200) as env:
+        first = _episode(env, THERMOMETER_TASK, THERMOMETER_ACTIONS)
+        _episode(env, "boil:24", ["open door to kitchen", "go to kitchen", "look around"])
+        again = _episode(env, THERMOMETER_TASK, THERMOMETER_ACTIONS)
+    with get_env("scienceworld", step_limit=200) as other:
+        assert other.variations("boil", "test")  # catalogue work in this object's JVM
+        elsewhere = _episode(other, THERMOMETER_TASK, THERMOMETER_ACTIONS)
+        assert other.expert_plan()[: len(THERMOMETER_ACTIONS)] == THERMOMETER_ACTIONS
+    assert again == first and elsewhere == first
+    assert "unknown substance B" in first[-1] or "You move" in first[-1]
 
 
 def test_agentboard_simplifications_on_electrical_task():

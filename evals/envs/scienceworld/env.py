@@ -1,13 +1,13 @@
 """ScienceWorld behind :class:`TextEnv`, through the ``scienceworld`` package.
 
-Task ids are ``"<task-name>:<variation>"`` (e.g. ``"boil:14"``). One simulator (a JVM,
-about 1.3 s to start) is kept per object and reused across resets. Gold paths are
-generated once per task and object (see :meth:`ScienceWorldTextEnv.expert_plan`).
+Task ids are ``"<task-name>:<variation>"`` (e.g. ``"boil:14"``). Every episode runs in a JVM
+that has loaded its task with the gold path and nothing before (:mod:`.jvm`: a world depends on
+its JVM's history), prepared in the background while the previous episode runs; catalogue
+queries use the current JVM.
 """
 
 from __future__ import annotations
 
-import contextlib
 import shutil
 from typing import Any
 
@@ -18,6 +18,7 @@ from worldevolver.evals.envs.errors import (
     UnknownTaskError,
     UnknownVariationError,
 )
+from worldevolver.evals.envs.scienceworld.jvm import EpisodeSimulators, close_simulator, launch_simulator
 
 SPLITS = ("train", "dev", "test")
 AGENTBOARD_SIMPLIFICATIONS = "selfWateringFlowerPots,openContainers,openDoors,noElectricalAction"
@@ -62,27 +63,24 @@ class ScienceWorldTextEnv(TextEnv):
             :data:`AGENTBOARD_SIMPLIFICATIONS`. ``noElectricalAction`` is dropped on
             electrical tasks, which the simulator would otherwise refuse.
         step_limit: the simulator's episode step limit.
-        gold_path: ask the simulator for its gold action sequence at every reset.
     """
 
     name = "scienceworld"
 
-    def __init__(self, simplifications: str = "", step_limit: int = 100, gold_path: bool = True) -> None:
+    def __init__(self, simplifications: str = "", step_limit: int = 100) -> None:
         if shutil.which("java") is None:
             raise JavaNotFoundError("ScienceWorld needs a Java runtime (java on PATH); install Java 17")
-        from scienceworld import ScienceWorldEnv
-
         self.simplifications = (
             AGENTBOARD_SIMPLIFICATIONS if simplifications == "agentboard" else simplifications
         )
-        self.gold_path = gold_path
-        self._sim = ScienceWorldEnv("", envStepLimit=step_limit)
+        self._sim = launch_simulator(step_limit)  # serves the catalogue until the first episode
+        self._simulators = EpisodeSimulators(step_limit)
         self._task_names: list[str] = list(self._sim.get_task_names())
+        self._max_variations: dict[str, int] = {}
         self._variations: dict[str, dict[str, list[int]]] = {}
         self._current: tuple[str, int] | None = None
         self._valid: list[str] = []
         self._gold: list[str] = []
-        self._gold_cache: dict[str, list[str]] = {}
 
     # -- task catalogue -------------------------------------------------------------------
     def task_names(self) -> list[str]:
@@ -124,19 +122,19 @@ class ScienceWorldTextEnv(TextEnv):
         """
         name, var = parse_task_id(task)
         self._check_name(name)
-        n_var = int(self._sim.get_max_variations(name))
+        if name not in self._max_variations:
+            self._max_variations[name] = int(self._sim.get_max_variations(name))
+        n_var = self._max_variations[name]
         if not 0 <= var < n_var:
             raise UnknownVariationError(f"{name!r} has variations 0..{n_var - 1}, got {var}")
         simpl = simplifications_for(name, self.simplifications)
-        key = f"{task_id(name, var)}|{simpl}"
-        generate = self.gold_path and key not in self._gold_cache
-        self._sim.load(name, var, simpl, generateGoldPath=generate)
-        observation, info = self._sim.reset()
+        sim = self._simulators.load((name, var, simpl))
+        close_simulator(self._sim)
+        self._sim = sim
+        observation, info = sim.reset()
         self._current = (name, var)
         self._valid = list(info.get("valid", []))
-        if generate:
-            self._gold_cache[key] = list(self._sim.get_gold_action_sequence())
-        self._gold = list(self._gold_cache.get(key, [])) if self.gold_path else []
+        self._gold = list(sim.get_gold_action_sequence())
         return EnvReset(
             env=self.name,
             task_id=task_id(name, var),
@@ -181,10 +179,8 @@ class ScienceWorldTextEnv(TextEnv):
     def expert_plan(self) -> list[str]:
         """The simulator's gold action sequence from the start of the episode.
 
-        The simulator's gold-path generator draws from a JVM-wide random state, so the
-        path it returns for a variation depends on what the JVM did before (the world's
-        dynamics do not). The first path generated for a task is therefore cached on this
-        object and reused by later resets, which keeps one object's plans stable.
+        It is generated when the episode's fresh JVM loads the task, so it is a function of
+        the task, like the episode's world (see :mod:`.jvm`).
         """
         self._require_episode()
         return list(self._gold)
@@ -200,9 +196,11 @@ class ScienceWorldTextEnv(TextEnv):
         }
 
     def close(self) -> None:
-        """Shut the JVM down (idempotent)."""
+        """Shut the JVMs down (idempotent)."""
         sim, self._sim = getattr(self, "_sim", None), None
         if sim is not None:
-            with contextlib.suppress(Exception):  # closing a dead gateway must not raise
-                sim.close()
+            close_simulator(sim)
+        simulators = getattr(self, "_simulators", None)
+        if simulators is not None:
+            simulators.close()
         self._current = None
