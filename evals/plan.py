@@ -280,8 +280,8 @@ class PlanRun:
 
     def _run(self) -> dict[str, Any]:
         cfg = self.config
-        programs = {f"program{i}": path for i, path in enumerate(cfg.programs or [])}
-        self.run_dir.start(cfg, rawm_data=cfg.rawm_data, tau_file=cfg.tau_file, **programs)  # or compared on resume
+        programs = {f"program{i}": path for i, path in enumerate(cfg.programs or [])}  # their SHA-256s
+        self.run_dir.start(cfg, rawm_data=cfg.rawm_data, tau_file=cfg.tau_file, **programs)  # stored, or compared
         tasks = run_order(self._tasks if self._tasks is not None else select_tasks(cfg), cfg.run_seed)
         env = self._env if self._env is not None else build_env(cfg)
         agent = self._agent if self._agent is not None else self.build_agent()
