@@ -1,4 +1,4 @@
-"""ScienceWorld through the typed interface (one JVM for the whole module)."""
+"""ScienceWorld through the typed interface (one env object for the whole module; a JVM per episode)."""
 
 from __future__ import annotations
 
