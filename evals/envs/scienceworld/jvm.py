@@ -4,15 +4,16 @@ ScienceWorld's worlds depend on everything its JVM did before: object ids and id
 carry over from one ``load`` to the next, and they order the objects in observations and steer
 the gold-path generator. Measured on ``boil`` variation 24 (test split): loading it twice in one
 JVM gave two gold paths and two trajectories; after ``melt`` it gave a 120-action path, in a fresh
-JVM 126. Generating the gold path also changes the world: 5 of the first 31 test-set gold paths
-lose when played in the same task loaded without generating one. So every episode runs in a JVM that has
-loaded its task, with its gold path, and nothing before; its world is then a function of (task,
-variation, simplifications, actions), except for JVM thread timing: compiler threads started on
-demand shift the identity-hash seeds (1 of 8 fresh processes got another world), and
-:data:`JVM_OPTIONS` starts them all at start-up (12 of 12 identical; see ``docs/results.md``).
-The garbage collector matters too: under ``-XX:+UseSerialGC`` boil:22 is another world, in which
-its own gold path loses, so the JVM's default collector is kept. Some heating, growing and
-genetics tasks still vary between episodes; that residue is the simulator's own.
+JVM 126. Generating the gold path also changes the world: 4 of the first 31 test-set gold paths
+that win in their own world lose when played in the same task loaded without generating one.
+
+So every episode runs in a JVM that has loaded its task, with its gold path, and nothing before.
+Its world is then a function of (task, variation, simplifications, actions), up to JVM thread
+timing: compiler threads started on demand shift the identity-hash seeds (1 of 8 fresh processes
+got another world); :data:`JVM_OPTIONS` starts them all at start-up (12 of 12 identical; see
+``docs/results.md``). The collector matters too: under ``-XX:+UseSerialGC`` boil:22 is another
+world, in which its own gold path loses, so the default collector is kept. Some heating, growing
+and genetics tasks still vary between episodes; that residue is the simulator's own.
 """
 
 from __future__ import annotations
