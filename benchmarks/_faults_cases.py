@@ -13,11 +13,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-from _faults_lib import Stub, compare, outputs, run
+from _faults_lib import CRASH_AT_ENV, CRASH_MODE_ENV, Stub, compare, outputs, run
 
 from worldevolver.evals.datasets.names import resolve_data
 from worldevolver.evals.runs.folder import RunDir
-from worldevolver.memory.store import CRASH_AT_ENV, CRASH_MODE_ENV
 
 
 def finish(args: list[str], out: Path, log: Path, limit: int = 50) -> tuple[int, str]:

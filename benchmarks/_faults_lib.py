@@ -18,6 +18,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+import crash_injector  # noqa: E402  (the fault tests' crash injector: library code holds none)
+
+CRASH_AT_ENV, CRASH_MODE_ENV = crash_injector.CRASH_AT_ENV, crash_injector.CRASH_MODE_ENV
 TIMING = ("latency", "seconds", "_ms", "wall", "per_s")
 KEYS = {"transitions.jsonl": ("trajectory_id", "step"), "steps.jsonl": ("task_id", "trial", "step"),
         "trials.jsonl": ("task_id", "trial")}
@@ -59,12 +63,13 @@ class Child:
                 from worldevolver.memory import store
 
                 store.reset_write_count()
-                store.write_trace = [] if trace else None
+                crash_injector.install()
                 if before:
                     before()
-                code = main(args)
+                with crash_injector.traced_writes() as labels:
+                    code = main(args)
                 if trace:
-                    trace.write_text(json.dumps(store.write_trace))
+                    trace.write_text(json.dumps(labels))
             except BaseException:  # noqa: BLE001 - report anything, exit anyway
                 import traceback
 

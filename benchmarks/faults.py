@@ -38,11 +38,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 from _common import table  # noqa: E402
 from _faults_cases import finish, flip, generation, misuse, one_line_error, partial, providers  # noqa: E402
-from _faults_lib import Child, compare, outputs, run, warm_up  # noqa: E402
+from _faults_lib import CRASH_AT_ENV, CRASH_MODE_ENV, Child, compare, outputs, run, warm_up  # noqa: E402
 from _faults_readers import readers  # noqa: E402
 from _faults_trust import trust  # noqa: E402
-
-from worldevolver.memory.store import CRASH_AT_ENV, CRASH_MODE_ENV  # noqa: E402
 
 COMMON = ["--method", "retrieval-copy", "--embedder", "none", "--no-progress"]
 RUNS = {

@@ -10,11 +10,9 @@ file behind. Loading a missing, corrupt, foreign or newer-version file raises
 memories and run folders (state, summaries, tau files) all write through them;
 :func:`append_durable` is the one appending writer (JSONL records, the episodic log).
 
-Fault injection (tests and ``benchmarks/faults.py``): every durable write ends in
-:func:`write_point`, which counts the writes of the process. ``WORLDEVOLVER_CRASH_AT=k`` stops the
-process right after its k-th write (``WORLDEVOLVER_CRASH_MODE``: ``kill``, the default, sends
-itself SIGKILL; ``raise`` raises :class:`SimulatedCrash`; ``torn`` makes the k-th write an append
-cut in half, then kills), so a crash can be placed between any two writes of a checkpoint.
+Every durable write ends in :func:`write_point`, which numbers the writes of the process and calls
+each of :data:`write_hooks` (empty in a run). The fault tests install their crash injector there
+(``tests/crash_injector.py``), so a crash can be placed between any two writes of a checkpoint.
 """
 
 from __future__ import annotations
@@ -22,17 +20,19 @@ from __future__ import annotations
 import functools
 import json
 import os
-import signal
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
 from pydantic import BaseModel, ValidationError
 
 FORMAT_VERSION = 1
-CRASH_AT_ENV, CRASH_MODE_ENV = "WORLDEVOLVER_CRASH_AT", "WORLDEVOLVER_CRASH_MODE"
+WriteHook = Callable[[int, str, "tuple[IO[bytes], bytes] | None"], None]
+write_hooks: list[WriteHook] = []
+"""Called after every durable write with its number in this process, its label (the file's name) and, for an
+append, the open file and the bytes appended. No library code adds one; fault injection and write traces do."""
 _writes = [0]  # durable writes made by this process (see write_point)
-write_trace: list[str] | None = None  # tests: set to a list to collect the label of every write
 
 
 class MemoryFileError(ValueError):
@@ -47,10 +47,6 @@ class MemoryFile(BaseModel):
     payload: dict[str, Any]
 
 
-class SimulatedCrash(BaseException):
-    """The crash :func:`write_point` raises in ``raise`` mode (a BaseException: nothing may swallow it)."""
-
-
 def write_count() -> int:
     """Durable writes made so far by this process."""
     return _writes[0]
@@ -61,35 +57,15 @@ def reset_write_count() -> None:
     _writes[0] = 0
 
 
-def _crash_target() -> tuple[int | None, str]:
-    raw = os.environ.get(CRASH_AT_ENV, "")
-    return (int(raw) if raw.strip().isdigit() else None), os.environ.get(CRASH_MODE_ENV, "kill")
-
-
-def _crash(label: str, mode: str) -> None:
-    if mode == "raise":
-        raise SimulatedCrash(f"simulated crash after write {_writes[0]} ({label})")
-    os.kill(os.getpid(), signal.SIGKILL)
-
-
-def write_point(label: str) -> None:
-    """Count one durable write; crash here if it is the write ``WORLDEVOLVER_CRASH_AT`` names."""
+def write_point(label: str, appended: tuple[IO[bytes], bytes] | None = None) -> None:
+    """Count one durable write and call :data:`write_hooks` with it."""
     _writes[0] += 1
-    if write_trace is not None:
-        write_trace.append(label)
-    target, mode = _crash_target()
-    if target == _writes[0]:
-        _crash(label, mode)
+    for hook in list(write_hooks):
+        hook(_writes[0], label, appended)
 
 
 def append_durable(handle: IO[bytes], data: bytes, label: str) -> None:
     """Append ``data`` to an open binary file, flush and fsync it, then count the write (:func:`write_point`)."""
-    target, mode = _crash_target()
-    if mode == "torn" and target == _writes[0] + 1:  # the targeted write is cut in half, then the process dies
-        handle.write(data[: max(1, len(data) // 2)])
-        handle.flush()
-        os.fsync(handle.fileno())
-        _crash(label, "kill")
     try:
         handle.write(data)
         handle.flush()
@@ -99,7 +75,7 @@ def append_durable(handle: IO[bytes], data: bytes, label: str) -> None:
         if named is exc:
             raise
         raise named from exc
-    write_point(label)
+    write_point(label, (handle, data))
 
 
 def _named(exc: OSError, filename: object) -> OSError:

@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from crash_injector import CRASH_AT_ENV, CRASH_MODE_ENV, SimulatedCrash, install, traced_writes
 from fake_provider import install_fake_provider
 from test_planning_loop import FakeEnv
 
@@ -26,13 +27,13 @@ from worldevolver.evals.predict.config import PredictConfig
 from worldevolver.evals.predict.run import PredictRun
 from worldevolver.evals.runs.folder import RunDir
 from worldevolver.memory import store
-from worldevolver.memory.store import CRASH_AT_ENV, CRASH_MODE_ENV, SimulatedCrash
 from worldevolver.programs.agents import ExpertPolicy
 from worldevolver.programs.methods import build_world_model
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from _faults_lib import canonical, outputs  # noqa: E402, F401  (the campaign's comparison, shared)
 
+install()
 DATA = Path(__file__).parent / "fixtures" / "alfworld_small.json"
 ARGS = ["predict", "--data", str(DATA), "--env", "alfworld", "--method", "retrieval-copy", "--embedder", "none",
         "--no-progress"]
@@ -68,13 +69,10 @@ RUNS = {
 def test_a_crash_after_any_write_resumes_to_the_clean_result(name, tmp_path, monkeypatch):
     install_fake_provider(reply=lambda messages: " You arrive at loc 1.")
     make = RUNS[name]
-    trace: list[str] = []
-    monkeypatch.setattr(store, "write_trace", trace)
-    store.reset_write_count()
-    make(tmp_path / "clean").run().model_dump()
+    with traced_writes() as trace:
+        make(tmp_path / "clean").run().model_dump()
     clean = outputs(tmp_path / "clean")
     assert {"episodic.json"} <= set(clean) and any(label.startswith("state") for label in trace)
-    monkeypatch.setattr(store, "write_trace", None)
     monkeypatch.setenv(CRASH_MODE_ENV, "raise")
     for k in range(1, len(trace) + 1):
         out = tmp_path / f"crash{k}"
@@ -89,15 +87,14 @@ def test_a_crash_after_any_write_resumes_to_the_clean_result(name, tmp_path, mon
 
 def _child(out: Path, k: int, mode: str) -> subprocess.CompletedProcess:
     env = dict(os.environ, **{CRASH_AT_ENV: str(k), CRASH_MODE_ENV: mode})
-    code = f"from worldevolver.cli import main; main({[*ARGS, '--out', str(out)]!r})"
+    code = (f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); import crash_injector; "
+            f"crash_injector.install(); from worldevolver.cli import main; main({[*ARGS, '--out', str(out)]!r})")
     return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
 
 
 def test_a_real_kill_and_torn_appends_resume_to_the_clean_result(tmp_path, monkeypatch):
-    trace: list[str] = []
-    monkeypatch.setattr(store, "write_trace", trace)
-    assert main([*ARGS, "--out", str(tmp_path / "clean")]) == 0
-    monkeypatch.setattr(store, "write_trace", None)
+    with traced_writes() as trace:
+        assert main([*ARGS, "--out", str(tmp_path / "clean")]) == 0
     clean = outputs(tmp_path / "clean")
     record = trace.index("transitions.jsonl") + 5  # a line inside the first trajectory
     log = [i for i, label in enumerate(trace, start=1) if label == "episodic.jsonl"][1]  # the second log append
@@ -121,12 +118,8 @@ def _one_line_error(capsys, *parts: str) -> str:
 def _partial_run(out: Path, capsys) -> None:
     """A run killed after its second checkpoint (its files are then damaged by the test)."""
     os.environ[CRASH_MODE_ENV] = "raise"
-    trace: list[str] = []
-    store.write_trace = trace
-    try:
+    with traced_writes() as trace:
         assert main([*ARGS, "--out", str(out)]) == 0
-    finally:
-        store.write_trace = None
     states = [i for i, label in enumerate(trace, start=1) if label == "state.json"]
     for name in ("transitions.jsonl", "state.json", "summary.json", "episodic.json"):
         (out / name).unlink(missing_ok=True)

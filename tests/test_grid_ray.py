@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import crash_injector
 import pytest
 from test_grid import records_of, timeless_tables  # noqa: E402  (tests/ is on sys.path under pytest)
 
@@ -48,11 +49,12 @@ def crash_once(spec: ChainSpec) -> ChainResult:
     marker.parent.mkdir(parents=True, exist_ok=True)
     attempts = int(marker.read_text()) if marker.exists() else 0
     marker.write_text(str(attempts + 1))
+    crash_injector.install()
     if attempts == 0:
-        os.environ[store.CRASH_AT_ENV] = "8"
+        os.environ[crash_injector.CRASH_AT_ENV] = "8"
         store.reset_write_count()
     else:
-        os.environ.pop(store.CRASH_AT_ENV, None)
+        os.environ.pop(crash_injector.CRASH_AT_ENV, None)
     return run_chain(spec)
 
 

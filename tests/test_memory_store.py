@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 
+import crash_injector
 import pytest
 
 from worldevolver.memory import store
@@ -110,8 +111,9 @@ def test_write_points_count_and_crash_where_asked(tmp_path, monkeypatch):
     store.reset_write_count()
     save_json(tmp_path / "a.json", "demo", {})
     assert store.write_count() == 1
-    monkeypatch.setenv(store.CRASH_AT_ENV, "2")
-    monkeypatch.setenv(store.CRASH_MODE_ENV, "raise")
-    with pytest.raises(store.SimulatedCrash, match="after write 2"):
+    crash_injector.install()
+    monkeypatch.setenv(crash_injector.CRASH_AT_ENV, "2")
+    monkeypatch.setenv(crash_injector.CRASH_MODE_ENV, "raise")
+    with pytest.raises(crash_injector.SimulatedCrash, match="after write 2"):
         save_json(tmp_path / "b.json", "demo", {"v": 1})
     assert load_json(tmp_path / "b.json", "demo") == {"v": 1}  # the write completed; the crash came after it
