@@ -77,7 +77,7 @@ def edited_chains(args: list[str], trace: list[str], work: Path, tally: Any) -> 
     clean_bytes = records.read_bytes()
     lines = clean_bytes.decode().splitlines(keepends=True)
     record = json.loads(lines[3])
-    record["prediction"] = record["gold"]  # an exact match the run never made
+    record["foresight"]["prediction"] = record["next_observation"]  # an exact match the run never made
     lines[3] = json.dumps(record) + "\n"
     records.write_text("".join(lines))
     commands = {

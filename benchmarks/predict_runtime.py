@@ -151,16 +151,17 @@ def main() -> None:
         rs, n = records[m, d], max(len(records[m, d]), 1)
         hits = sum(r.exact_match for r in rs)
         engine = contexts.get((m, d))
-        prompt = sum(r.usage.prompt_tokens + r.update_usage.prompt_tokens for r in rs)
-        reused = sum(r.usage.cached_prompt_tokens + r.update_usage.cached_prompt_tokens for r in rs)
+        prompt = sum(r.foresight.usage.prompt_tokens + r.update.usage.prompt_tokens for r in rs)
+        reused = sum(r.foresight.usage.cached_prompt_tokens + r.update.usage.cached_prompt_tokens for r in rs)
         stats = engine.lookup_stats if engine else None
         rows.append([m, d, len(rs), hits / n, sum(r.token_f1 for r in rs) / n, wall[m, d] / n, cpu[m, d] / n,
                      wall[m, d] / hits if hits else float("inf"),
-                     sum(r.usage.llm_calls + r.update_usage.llm_calls for r in rs) / n,
-                     sum(r.usage.prompt_tokens for r in rs) / n, sum(r.usage.completion_tokens for r in rs) / n,
+                     sum(r.foresight.usage.llm_calls + r.update.usage.llm_calls for r in rs) / n,
+                     sum(r.foresight.usage.prompt_tokens for r in rs) / n,
+                     sum(r.foresight.usage.completion_tokens for r in rs) / n,
                      reused / prompt if prompt else float("nan"),
                      stats.accepted / stats.drafted if stats and stats.drafted else float("nan"),
-                     sum(1 for r in rs if r.usage.llm_calls == 0) / n])
+                     sum(1 for r in rs if r.foresight.usage.llm_calls == 0) / n])
     print(f"{args.env}: first {len(steps)} transitions of {data}, {args.model}, preset {args.preset}, interleaved, "
           f"load average at end {os.getloadavg()}")
     print(table(["method", "decoder", "n", "EM", "token F1", "wall s/tr", "CPU s/tr", "s per EM", "LLM calls/tr",
@@ -174,9 +175,9 @@ def main() -> None:
         same = []
         for m in methods:
             a, b = records[m, ref], records[m, other]
-            identical = sum(x.prediction == y.prediction for x, y in zip(a, b, strict=True))
-            diffs = [abs(x.mean_logprob - y.mean_logprob) for x, y in zip(a, b, strict=True)
-                     if x.mean_logprob is not None and y.mean_logprob is not None]
+            identical = sum(x.foresight.prediction == y.foresight.prediction for x, y in zip(a, b, strict=True))
+            diffs = [abs(x.foresight.mean_logprob - y.foresight.mean_logprob) for x, y in zip(a, b, strict=True)
+                     if x.foresight.mean_logprob is not None and y.foresight.mean_logprob is not None]
             same.append([m, _ratio(wall[m, ref], wall[m, other]), f"{identical}/{len(a)}", max(diffs, default=0.0)])
         print(table(["method", f"speed-up {ref}/{other}", "identical predictions", "max |Δ mean log-prob|"], same))
     ratios = [[m, d, _ratio(wall[m, d], wall["zero-shot", d]), _ratio(cpu[m, d], cpu["zero-shot", d])]

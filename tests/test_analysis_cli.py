@@ -48,8 +48,8 @@ def test_sweep_writes_one_table(tmp_path, capsys):
 def test_calibrate_writes_tau_keyed_by_cell(tmp_path):
     run = tmp_path / "run"
     run.mkdir()
-    lines = [{"index": i, "trajectory_id": "t", "step": i, "action": "a", "prediction": "p", "gold": "g",
-              "exact_match": False, "token_f1": f1, "confidence": q}
+    lines = [{"index": i, "trajectory_id": "t", "step": i, "action": "a", "next_observation": "g",
+              "foresight": {"method": "m", "prediction": "p", "confidence": q}, "exact_match": False, "token_f1": f1}
              for i, (q, f1) in enumerate([(0.99, 1.0), (0.95, 0.9), (0.9, 0.2), (0.5, 0.0)])]
     (run / "transitions.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
     taus = tmp_path / "taus.json"

@@ -108,7 +108,7 @@ def test_prediction_budget_hits_are_recorded_and_counted(tmp_path):
                            progress=False)
     summary = PredictRun(config).run().model_dump()
     records, _ = read_jsonl(Path(config.out) / "transitions.jsonl")
-    assert all(r.budget_hits == ["wm_max_tokens"] for r in records)
+    assert all(r.foresight.budget_hits == ["wm_max_tokens"] for r in records)
     assert summary["budget_hits"]["wm_max_tokens"] == 3 and set(summary["budget_hits"]) >= set(BUDGETS)
     assert "stop" not in provider.last_params  # --no-paragraph-stop: no blank-line stop sent
     assert json.loads((Path(config.out) / "summary.json").read_text())["budget_hits"]["retrieved_token_budget"] == 0

@@ -20,6 +20,7 @@ from worldevolver.evals.report.render import planning_table, prediction_table
 from worldevolver.evals.runs.records import TransitionRecord
 from worldevolver.evals.scoring.summary import PredictSummary, summarize
 from worldevolver.lm.usage import Usage
+from worldevolver.programs.base import Foresight, UpdateReport
 
 DATA = Path(__file__).parent / "fixtures" / "alfworld_small.json"
 PRICED = "openai/gpt-4o-mini"
@@ -34,9 +35,11 @@ def unit_price() -> float:
 
 
 def record(i: int, cost: float | None, update_cost: float | None = 0.0, calls: int = 1) -> TransitionRecord:
-    return TransitionRecord(index=i, trajectory_id="t", step=i, action="a", prediction="p", gold="p",
-                            exact_match=True, token_f1=1.0, usage=Usage(llm_calls=calls, cost_usd=cost),
-                            update_usage=Usage(llm_calls=1, cost_usd=update_cost))
+    return TransitionRecord(index=i, trajectory_id="t", step=i, action="a", next_observation="p",
+                            foresight=Foresight(method="m", prediction="p",
+                                                usage=Usage(llm_calls=calls, cost_usd=cost)),
+                            exact_match=True, token_f1=1.0,
+                            update=UpdateReport(usage=Usage(llm_calls=1, cost_usd=update_cost)))
 
 
 RUN = {"config": {}, "method": "zero-shot", "model": PRICED, "env": "alfworld", "preset": "paper"}

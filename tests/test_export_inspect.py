@@ -42,23 +42,23 @@ def test_prediction_run_round_trips_through_inspect_reader(exported):
     assert "cosine" not in metrics  # the run had no embedder
     for sample, record in zip(log.samples, records, strict=True):
         assert sample.id == record.index + 1 and sample.epoch == 1
-        assert sample.target == record.gold and sample.output.completion == record.prediction
+        assert sample.target == record.next_observation and sample.output.completion == record.foresight.prediction
         text = sample.input[0].text
         assert text.endswith(f"Action: {record.action}") and "Current observation:" in text
         assert sample.metadata["input_source"] == "data"
         assert sample.scores["exact_match"].value == float(record.exact_match)
         assert sample.scores["token_f1"].value == round(record.token_f1, 4), "rounded for the viewer's chips"
         assert sample.scores["token_f1"].metadata["value"] == record.token_f1
-        meta = sample.metadata
-        assert meta["confidence"] == record.confidence and meta["visible"] == record.visible
-        assert meta["retrieved"] == record.retrieved and meta["rule_keys"] == record.rule_keys
-        assert meta["usage"]["prompt_tokens"] == record.usage.prompt_tokens == sample.output.usage.input_tokens
-        assert meta["extra"] == record.extra and meta["update_failures"] == record.update_failures
-        if record.rule_keys:
+        meta, fs = sample.metadata, record.foresight
+        assert meta["confidence"] == fs.confidence and meta["visible"] == fs.visible
+        assert meta["retrieved"] == fs.grounding.retrieved and meta["rule_keys"] == fs.grounding.rule_keys
+        assert meta["usage"]["prompt_tokens"] == fs.usage.prompt_tokens == sample.output.usage.input_tokens
+        assert meta["extra"] == fs.extra and meta["update_failures"] == record.update.failures
+        if fs.grounding.rule_keys:
             (rule,) = meta["rules_shown"]
             assert rule["key"] == RULE_KEY and rule["evidence"] == 0.75 and rule["text"].startswith("Taking")
         assert [e.event for e in sample.events] == ["sample_init", "model", "score", "score"]
-        assert sample.events[1].output.completion == record.prediction
+        assert sample.events[1].output.completion == record.foresight.prediction
 
 
 def test_planning_run_samples_are_episodes_with_trials_as_epochs(exported):
@@ -127,7 +127,8 @@ def test_cosine_is_scored_per_transition_with_the_runs_embedder(tmp_path, monkey
     monkeypatch.setattr(export_inspect_predict, "make_embedder", lambda name, api_base=None: UnitEmbedder())
     log = run_log(pred)
     records, _ = read_jsonl(pred / "transitions.jsonl")
-    expected = [float(("you" in r.prediction.lower()) == ("you" in r.gold.lower())) for r in records]
+    expected = [float(("you" in r.foresight.prediction.lower()) == ("you" in r.next_observation.lower()))
+                for r in records]
     assert [s.scores["cosine"].value for s in log.samples] == expected
     assert run_log(pred, cosine=False).samples[0].scores.keys() == {"exact_match", "token_f1"}
 
@@ -152,7 +153,8 @@ def test_samples_carry_the_recorded_prompt_and_explained_scores(tmp_path):
     recorded = set(ReplayStore(tmp_path / "llm", "replay").export_records())
     for mode, log in runs.items():
         records = [json.loads(line) for line in (tmp_path / mode / "transitions.jsonl").read_text().splitlines()]
-        assert [r["usage"]["prompt_keys"] for r in records] == [[s.metadata["prompt_key"]] for s in log.samples], \
+        keys = [r["foresight"]["usage"]["prompt_keys"] for r in records]
+        assert keys == [[s.metadata["prompt_key"]] for s in log.samples], \
             "each record keeps the replay key of its call: the exact link to its prompt"
         for sample, messages in zip(log.samples, sent, strict=True):
             assert [(m.role, m.text) for m in sample.input] == [(m["role"], m["content"]) for m in messages]

@@ -7,7 +7,7 @@ from worldevolver.evals.scoring.summary import summarize
 from worldevolver.memory.factorizers import CallableFactorizer, compare_factorized
 from worldevolver.memory.parsers.alfworld import ALFWorldParser
 from worldevolver.memory.semantic import Mismatch, RuleProposal, SemanticMemory
-from worldevolver.programs.base import Foresight, Grounding, Query
+from worldevolver.programs.base import Foresight, Grounding, Query, UpdateReport
 from worldevolver.programs.config import WorldModelConfig
 from worldevolver.programs.grounding import RuleGrounder
 
@@ -57,7 +57,8 @@ def test_rule_grounder_credits_against_and_sends_mismatch_when_g_fails():
 
 
 def test_summary_counts_factorization_failures():
-    rows = [TransitionRecord(index=i, trajectory_id="t", step=i, action="look", prediction="a", gold="a",
-                             exact_match=True, token_f1=1.0, factorization_failed=i < 2) for i in range(3)]
+    rows = [TransitionRecord(index=i, trajectory_id="t", step=i, action="look", next_observation="a",
+                             foresight=Foresight(method="m", prediction="a"), exact_match=True, token_f1=1.0,
+                             update=UpdateReport(factorization_failed=i < 2)) for i in range(3)]
     summary = summarize(rows, run={"config": {}, "method": "m", "model": "x", "env": "alfworld", "preset": "paper"})
     assert summary.memory.factorization_failures == 2

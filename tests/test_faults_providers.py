@@ -68,7 +68,8 @@ def test_failed_predictions_make_the_exit_code_1_unless_allowed(scripted, tmp_pa
     shown = capsys.readouterr()
     assert json.loads(shown.out)["failures"] == 1 and "1 prediction(s) failed" in shown.err
     rows = [canonical(json.loads(line)) for line in (tmp_path / "b" / "transitions.jsonl").read_text().splitlines()]
-    assert rows[0]["failed"] and "500" in rows[0]["failure"] and not rows[1]["failed"]
+    first, second = rows[0]["foresight"], rows[1]["foresight"]
+    assert first["failed"] and "500" in first["failure"] and not second["failed"]
 
 
 def plan(url: str, out, **kw) -> PlanRun:

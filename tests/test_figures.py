@@ -7,13 +7,14 @@ import pytest
 from worldevolver.evals.report.figures import delta_em, k_sweep_delta, reliability_bins, reliability_diagram
 from worldevolver.evals.runs.records import TransitionRecord
 from worldevolver.evals.scoring.summary import SweepRow
+from worldevolver.programs.base import Foresight
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
 def record(q: float | None, f1: float, em: bool = False) -> TransitionRecord:
-    return TransitionRecord(index=0, trajectory_id="t", step=0, action="a", prediction="p", gold="g",
-                            exact_match=em, token_f1=f1, confidence=q)
+    return TransitionRecord(index=0, trajectory_id="t", step=0, action="a", next_observation="g",
+                            foresight=Foresight(method="m", prediction="p", confidence=q), exact_match=em, token_f1=f1)
 
 
 def test_reliability_bins_average_each_confidence_bin():

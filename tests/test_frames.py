@@ -111,11 +111,11 @@ def test_records_frame_round_trips_every_field(runs):
     records, _ = read_jsonl(folder / "transitions.jsonl")
     frame = records_frame(folder)
     assert len(frame) == len(records) == 12
-    assert "usage.prompt_tokens" in frame.columns and "update_usage.latency_s" in frame.columns
-    assert frame["usage.prompt_tokens"].dtype.kind == "i" and frame["exact_match"].dtype == bool
-    assert frame["confidence"].isna().sum() == 4  # q missing on every third prediction: NaN in the frame
+    assert "foresight.usage.prompt_tokens" in frame.columns and "update.usage.latency_s" in frame.columns
+    assert frame["foresight.usage.prompt_tokens"].dtype.kind == "i" and frame["exact_match"].dtype == bool
+    assert frame["foresight.confidence"].isna().sum() == 4  # q missing on every third prediction: NaN in the frame
     assert to_records(frame, TransitionRecord) == records
-    assert any(r.extra for r in records) and any(r.mismatch is None for r in records)
+    assert any(r.foresight.extra for r in records) and any(r.update.mismatch is None for r in records)
     assert package_records_frame(folder).equals(frame)  # worldevolver.evals.records_frame
 
 
@@ -147,11 +147,12 @@ def test_files_read_back_to_the_same_records(runs, tmp_path, suffix):
 
 
 def test_csv_keeps_empty_strings_and_marker_text_apart_from_missing(tmp_path):
-    record = TransitionRecord(index=0, trajectory_id="007", step=0, task_type="", action="json:[1]", prediction="",
-                              gold="1", exact_match=False, token_f1=0.0, failure=None, extra={"k": ""})
+    record = TransitionRecord(index=0, trajectory_id="007", step=0, task_type="", action="json:[1]",
+                              next_observation="1", exact_match=False, token_f1=0.0,
+                              foresight=Foresight(method="m", prediction="", failure=None, extra={"k": ""}))
     path = write_frame(pd.DataFrame([*records_frame_rows([record])]), tmp_path / "x.transitions.csv")
     (back,) = read_records(path)
-    assert back == record and back.trajectory_id == "007" and back.task_type == "" and back.failure is None
+    assert back == record and back.trajectory_id == "007" and back.task_type == "" and back.foresight.failure is None
 
 
 def records_frame_rows(records):
@@ -182,19 +183,21 @@ FORMULAS = ["=HYPERLINK(\"http://x\",\"y\")", "+1+1", "-2+3", "@SUM(A1)", "\tind
 def test_csv_cells_are_escaped_against_formula_injection_and_read_back(tmp_path):
     import csv
 
-    records = [TransitionRecord(index=i, trajectory_id=f"t{i}", step=0, action=text, prediction=text, gold=text,
-                                exact_match=True, token_f1=1.0, mean_logprob=-0.5, extra={"cell": text})
+    records = [TransitionRecord(index=i, trajectory_id=f"t{i}", step=0, action=text, next_observation=text,
+                                foresight=Foresight(method="m", prediction=text, mean_logprob=-0.5,
+                                                    extra={"cell": text}),
+                                exact_match=True, token_f1=1.0)
                for i, text in enumerate(FORMULAS)]
     frame = pd.DataFrame(records_frame_rows(records))
     path = write_frame(frame, tmp_path / "x.transitions.csv")
     with path.open(newline="") as handle:
         rows = list(csv.DictReader(handle))
     for row, text in zip(rows, FORMULAS, strict=True):
-        for column in ("action", "prediction", "gold"):
+        for column in ("action", "foresight.prediction", "next_observation"):
             cell = row[column]
             assert not cell.startswith(("=", "+", "-", "@", "\t", "\r")), (column, cell)
             assert cell == ("'" + text if text.startswith(("=", "+", "-", "@", "\t", "\r", "'")) else text)
-        assert row["mean_logprob"] == "-0.5"  # a number stays a number
+        assert row["foresight.mean_logprob"] == "-0.5"  # a number stays a number
     assert read_records(path) == records
     pd.testing.assert_frame_equal(read_frame(path), frame_of_records(records))
     parquet = write_frame(frame, tmp_path / "x.transitions.parquet")

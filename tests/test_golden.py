@@ -41,9 +41,30 @@ RENAMED = {
     "wm_completion_tokens": "wm_usage.completion_tokens", "update.llm_calls": "update.usage.llm_calls",
     "update.prompt_tokens": "update.usage.prompt_tokens", "update.completion_tokens": "update.usage.completion_tokens",
 }
+# Transition records have since nested the world model's Foresight and the update's UpdateReport, and name
+# the real next observation as steps do: a recorded top-level field -> where it lives now.
+TRANSITION_MOVED = {
+    "prediction": "foresight", "confidence": "foresight", "mean_logprob": "foresight",
+    "confidence_source": "foresight", "visible": "foresight", "usage": "foresight", "failed": "foresight",
+    "failure": "foresight", "budget_hits": "foresight", "extra": "foresight", "retrieved": "foresight.grounding",
+    "retrieved_next": "foresight.grounding", "rule_keys": "foresight.grounding", "retrieval_ms": "foresight.grounding",
+    "mismatch": "update", "factorization_failed": "update", "critic_ran": "update",
+}
+TRANSITION_RENAMED = {"gold": "next_observation", "update_failures": "update.failures",
+                      "update_usage": "update.usage"}
+
+
+def moved(key: str) -> str:
+    """A recorded transition field's flat key under today's nesting."""
+    head, dot, rest = key.partition(".")
+    if head in TRANSITION_RENAMED:
+        return TRANSITION_RENAMED[head] + dot + rest
+    return f"{TRANSITION_MOVED[head]}.{key}" if head in TRANSITION_MOVED else key
+
+
 # Information the records did not carry before (nothing to compare it with).
 NEW = ("cost_usd", "wm_usage.llm_calls", "goal", "factorization_failed", "budget_hits", "cached_prompt_tokens",
-       "truncated_calls", "progress_agentboard", "prompt_keys")
+       "truncated_calls", "progress_agentboard", "prompt_keys", "foresight.method", "update.rules_created")
 
 
 def flatten(value: Any, prefix: str = "") -> dict[str, Any]:
@@ -61,7 +82,8 @@ def flatten(value: Any, prefix: str = "") -> dict[str, Any]:
     return {prefix[:-1]: value}
 
 
-def canonical(record: dict[str, Any], *, old: bool, is_step: bool = False) -> dict[str, Any]:
+def canonical(record: dict[str, Any], *, old: bool, is_step: bool = False,
+              is_transition: bool = False) -> dict[str, Any]:
     """A record as comparable fields: today's names, no timing, no run paths, no new-only fields."""
     flat = flatten(record)
     if old:
@@ -69,6 +91,8 @@ def canonical(record: dict[str, Any], *, old: bool, is_step: bool = False) -> di
         if is_step:  # a step's llm_calls was, and is, the step's total
             renamed.pop("llm_calls")
         flat = {renamed.get(k, k): v for k, v in flat.items()}
+        if is_transition:
+            flat = {moved(k): v for k, v in flat.items()}
     return {k: v for k, v in flat.items()
             if not any(t in k.rsplit(".", 1)[-1] for t in TIMING) and k not in RUN_PATHS
             and not any(k == n or k.endswith("." + n) for n in NEW)}
@@ -101,9 +125,10 @@ def test_golden_case_replays_identically(name, store, tmp_path, monkeypatch):
     for file in files:
         expected, actual = read(expected_dir / file), read(out / file)
         assert len(actual) == len(expected), file
-        is_step = file == "steps.jsonl"
+        is_step, is_transition = file == "steps.jsonl", file == "transitions.jsonl"
         for i, (e, a) in enumerate(zip(expected, actual, strict=True)):
-            e, a = canonical(e, old=True, is_step=is_step), canonical(a, old=False, is_step=is_step)
+            e = canonical(e, old=True, is_step=is_step, is_transition=is_transition)
+            a = canonical(a, old=False, is_step=is_step)
             if file == "summary.json":  # a summary may gain keys; every recorded one must hold its value
                 a = {k: v for k, v in a.items() if k in e}
             for key in [k for k in e if "cosine" in k and isinstance(e[k], float)]:

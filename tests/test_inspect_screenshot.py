@@ -55,7 +55,8 @@ def test_the_default_text_is_the_start_of_the_samples_target(tmp_path, capsys):
     (log,) = (tmp_path / "logs").glob("*.eval")
     records, _ = read_jsonl(pred / "transitions.jsonl")
     expect = shot.expected_text(log, "2", 1)
-    assert expect and " ".join(records[1].gold.split()).startswith(expect) and len(expect) <= shot.EXPECT_CHARS
+    shown = " ".join(records[1].next_observation.split())
+    assert expect and shown.startswith(expect) and len(expect) <= shot.EXPECT_CHARS
     assert shot.expected_text(log, "99", 1) is None
     assert shot.main(["--log-dir", str(tmp_path / "logs"), "--sample", "99", "--out", str(tmp_path / "x.png")]) == 1
     assert "has no sample 99" in capsys.readouterr().err and not (tmp_path / "x.png").exists()

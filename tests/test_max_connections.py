@@ -60,9 +60,9 @@ def test_predict_overlaps_the_factorizer_calls_and_keeps_the_serial_records(serv
     assert server.max_in_flight > 1 and server.requests == serial_requests  # overlapped, not more calls
     serial = records(tmp_path / "serial" / "transitions.jsonl")
     assert records(tmp_path / "overlap" / "transitions.jsonl") == serial
-    assert any(r["update_usage"]["llm_calls"] >= 2 for r in serial)  # the factorizer ran on both sides
-    keys = [r["update_usage"].get("prompt_keys") for r in records(tmp_path / "overlap" / "transitions.jsonl")]
-    assert keys == [r["update_usage"].get("prompt_keys") for r in serial] and any(k and len(k) >= 2 for k in keys), \
+    assert any(r["update"]["usage"]["llm_calls"] >= 2 for r in serial)  # the factorizer ran on both sides
+    keys = [r["update"]["usage"].get("prompt_keys") for r in records(tmp_path / "overlap" / "transitions.jsonl")]
+    assert keys == [r["update"]["usage"].get("prompt_keys") for r in serial] and any(k and len(k) >= 2 for k in keys), \
         "the overlapped calls' replay keys are noted in call order"
     # the same calls in the same order in the store, so a serial replay of the overlapped recording hits every key
     assert [e.key for e in read_prompts(tmp_path / "c4")] == [e.key for e in read_prompts(tmp_path / "c1")]

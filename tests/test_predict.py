@@ -161,8 +161,9 @@ def test_memo_answers_from_memory_once_memory_is_decisive(tmp_path):
     assert memo["cost"]["predict_llm_calls_per_transition"] < 1.0  # some answers came from memory
     assert memo["exact_match"] > plain["exact_match"]
     fired = [r for r in read_jsonl(tmp_path / "worldevolver-memo" / "transitions.jsonl")[0]
-             if r.extra.get("answered_from_memory")]
-    assert fired and all(r.usage.llm_calls == 0 and r.confidence_source == "agreement" for r in fired)
+             if r.foresight.extra.get("answered_from_memory")]
+    assert fired and all(r.foresight.usage.llm_calls == 0 and r.foresight.confidence_source == "agreement"
+                         for r in fired)
     assert all(r.trajectory_id.endswith(("copy1", "copy2")) for r in fired)  # never before 2 agreeing records
 
 
@@ -230,9 +231,9 @@ def test_rawm_phi_end_to_end_never_retrieves_its_own_future(tmp_path):
     records, _ = read_jsonl(Path(cfg.out) / "transitions.jsonl")
     assert summary["n"] == len(records) and summary["failures"]["n"] == 0
     for r in records:
-        assert len(r.retrieved) == 1  # top-1 from the fixed library (the whole evaluation set)
-        trajectory, step = r.retrieved[0].rsplit(":", 1)
-        assert trajectory != r.trajectory_id or int(step) < r.step, r.retrieved
+        assert len(r.foresight.grounding.retrieved) == 1  # top-1 from the fixed library (the whole evaluation set)
+        trajectory, step = r.foresight.grounding.retrieved[0].rsplit(":", 1)
+        assert trajectory != r.trajectory_id or int(step) < r.step, r.foresight.grounding.retrieved
 
 
 def test_config_defaults_the_run_folder_from_env_and_method():

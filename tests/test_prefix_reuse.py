@@ -9,6 +9,7 @@ import pytest
 from worldevolver.evals.runs.records import TransitionRecord
 from worldevolver.evals.scoring.summary import summarize
 from worldevolver.lm.usage import Usage, usage_from_entries
+from worldevolver.programs.base import Foresight, UpdateReport
 
 RUN = {"config": {}, "method": "worldevolver", "model": "local/gemma-3-270m", "env": "alfworld", "preset": "fast"}
 
@@ -25,11 +26,11 @@ def test_usage_reads_the_cached_prompt_tokens_a_provider_reports():
 
 
 def _record(i: int, prompt: int, cached: int, update_prompt: int = 0, update_cached: int = 0) -> TransitionRecord:
-    return TransitionRecord(index=i, trajectory_id="t", step=i, action="a", prediction="p", gold="p",
-                            exact_match=True, token_f1=1.0,
-                            usage=Usage(llm_calls=1, prompt_tokens=prompt, cached_prompt_tokens=cached),
-                            update_usage=Usage(llm_calls=1, prompt_tokens=update_prompt,
-                                               cached_prompt_tokens=update_cached))
+    usage = Usage(llm_calls=1, prompt_tokens=prompt, cached_prompt_tokens=cached)
+    return TransitionRecord(index=i, trajectory_id="t", step=i, action="a", next_observation="p",
+                            foresight=Foresight(method="m", prediction="p", usage=usage), exact_match=True,
+                            token_f1=1.0, update=UpdateReport(usage=Usage(llm_calls=1, prompt_tokens=update_prompt,
+                                                                          cached_prompt_tokens=update_cached)))
 
 
 def test_the_summary_reports_the_reused_share_of_prompt_tokens():

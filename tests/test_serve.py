@@ -50,7 +50,7 @@ def layout_prompts(n: int = 3) -> list[str]:
     from worldevolver.signatures.adapters import render_completion_prompt
 
     steps = list(load_word2world(resolve_data("alfworld-small")).steps())[:n]
-    return [render_completion_prompt({"env_name": "ALFWorld", "task_goal": s.task, "observation": s.observation,
+    return [render_completion_prompt({"env_name": "ALFWorld", "task_goal": s.goal, "observation": s.observation,
                                       "action": s.action}) for s in steps]
 
 
@@ -86,8 +86,8 @@ def test_predict_completion_layout_over_http_matches_in_process(llama_server, no
     assert cli([*common, "--model", llama_server.hosted_vllm_model, "--api-base", llama_server.base_url,
                 "--out", tmp_path / "http"]) == 0
     local, remote = transitions(tmp_path / "local"), transitions(tmp_path / "http")
-    assert [r["prediction"] for r in remote] == [r["prediction"] for r in local]
-    assert [r["failed"] for r in remote] == [False] * 3
+    assert [r["foresight"]["prediction"] for r in remote] == [r["foresight"]["prediction"] for r in local]
+    assert [r["foresight"]["failed"] for r in remote] == [False] * 3
     assert llama_server.n_requests("/v1/completions") - before == 3
 
 
@@ -185,6 +185,6 @@ def test_the_cpu_recipe_of_the_docs_runs_verbatim(tmp_path):
     for run in ("we-paper", "rawm"):
         summary = json.loads((tmp_path / "runs" / "cpu" / run / "summary.json").read_text())
         records = transitions(tmp_path / "runs" / "cpu" / run)
-        assert summary["n"] == len(records) == 2 and [r["failure"] for r in records] == [None, None]
+        assert summary["n"] == len(records) == 2 and [r["foresight"]["failure"] for r in records] == [None, None]
     assert "Timeout" not in done.stderr and "Traceback" not in done.stderr
     assert done.stderr.count("stopped") == 2, "both servers stopped cleanly on kill (SIGTERM)"

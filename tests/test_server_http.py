@@ -84,11 +84,9 @@ def transitions(out: Path) -> list[dict]:
     return [json.loads(line) for line in (out / "transitions.jsonl").read_text().splitlines() if line.strip()]
 
 
-def llm_calls(record: dict, part: str = "usage") -> int:
-    """LLM calls of a transition record's prediction (``usage``) or memory update (``update_usage``)."""
-    if part in record:
-        return int(record[part]["llm_calls"])
-    return int(record["llm_calls" if part == "usage" else "update_llm_calls"])  # the flat layout of older records
+def llm_calls(record: dict, part: str = "foresight") -> int:
+    """LLM calls of a transition record's prediction (``foresight``) or memory update (``update``)."""
+    return int(record[part]["usage"]["llm_calls"])
 
 
 def without_timings(value):
@@ -107,13 +105,13 @@ def predict_argv(model: str, api_base: str, out: Path, cache_dir: Path, *extra: 
 
 
 def assert_logprob_confidence(records: list[dict]) -> None:
-    sources = [r["confidence_source"] for r in records]
+    sources = [r["foresight"]["confidence_source"] for r in records]
     assert sources == ["logprobs"] * len(records), (
         f"q must come from the server's log-probs, got sources {sources} (litellm returns log-probs only when "
         "the request carries top_logprobs as well as logprobs)")
     for r in records:
-        assert 0.0 < r["confidence"] <= 1.0
-        assert r["confidence"] == pytest.approx(math.exp(r["mean_logprob"]), rel=1e-9)
+        assert 0.0 < r["foresight"]["confidence"] <= 1.0
+        assert r["foresight"]["confidence"] == pytest.approx(math.exp(r["foresight"]["mean_logprob"]), rel=1e-9)
 
 
 # ------------------------------------------------------------------ the two inference paths agree
@@ -204,7 +202,7 @@ def test_predict_zero_shot_over_http(llama_server, no_key, tmp_path, provider, l
     assert cli(argv) == 0
     records = transitions(tmp_path / "run")
     assert len(records) == 3
-    assert [r["failed"] for r in records] == [False] * 3, [r["failure"] for r in records]
+    assert [r["foresight"]["failed"] for r in records] == [False] * 3, [r["foresight"]["failure"] for r in records]
     requests = llama_server.n_requests(route) - before
     assert requests == sum(llm_calls(r) for r in records), "llm_calls must count the requests the server saw"
     assert_logprob_confidence(records)
@@ -232,17 +230,17 @@ def test_paper_preset_records_then_replays_with_the_server_stopped(tmp_path, no_
     assert not server.running
     recorded = transitions(tmp_path / "recorded")
     assert len(recorded) == 2
-    assert [r["failed"] for r in recorded] == [False, False], [r["failure"] for r in recorded]
-    assert sum(llm_calls(r, "update_usage") for r in recorded) >= 2, "the LLM factorizer must run over HTTP"
-    assert requests == sum(llm_calls(r) + llm_calls(r, "update_usage") for r in recorded)
+    assert [r["foresight"]["failed"] for r in recorded] == [False, False], [r["foresight"]["failure"] for r in recorded]
+    assert sum(llm_calls(r, "update") for r in recorded) >= 2, "the LLM factorizer must run over HTTP"
+    assert requests == sum(llm_calls(r) + llm_calls(r, "update") for r in recorded)
 
     replay_argv = predict_argv(server.openai_model, server.base_url, tmp_path / "replayed", store,
                                "--method", "worldevolver", "--preset", "paper", "--cache-mode", "replay", limit=2)
     assert cli(replay_argv) == 0
     replayed = transitions(tmp_path / "replayed")
     assert without_timings(replayed) == without_timings(recorded)
-    assert [(r["prediction"], r["confidence"]) for r in replayed] == [(r["prediction"], r["confidence"])
-                                                                      for r in recorded]
+    assert [(r["foresight"]["prediction"], r["foresight"]["confidence"]) for r in replayed] == [
+        (r["foresight"]["prediction"], r["foresight"]["confidence"]) for r in recorded]
     assert_logprob_confidence(recorded)
 
 
@@ -317,16 +315,17 @@ def test_predict_rawm_phi_with_the_http_embedder(llama_embedding_server, no_key,
             "--out", out, "--cache-dir", tmp_path / "llm", "--no-progress"]
     assert cli(argv) == 0
     records = transitions(out)
-    assert len(records) == 3 and [r["failed"] for r in records] == [False] * 3
-    assert all(len(r["retrieved"]) == 1 for r in records), "top-1 from the server-embedded library"
+    assert len(records) == 3 and [r["foresight"]["failed"] for r in records] == [False] * 3
+    assert all(len(r["foresight"]["grounding"]["retrieved"]) == 1 for r in records), \
+        "top-1 from the server-embedded library"
     # the library (23 keys, one batch; the queries are keys of it, served from the cache), then the cosine's
     assert server.n_requests("/v1/embeddings") - before >= 2
     summary = json.loads((out / "summary.json").read_text())
     assert summary["config"]["embedder"] == server.openai_model
     assert summary["config"]["embedder_api_base"] == server.base_url
     direct = LiteLLMEmbedder(server.openai_model, api_base=server.base_url)
-    predictions = direct.embed([r["prediction"] for r in records])
-    golds = direct.embed([r["gold"] for r in records])
+    predictions = direct.embed([r["foresight"]["prediction"] for r in records])
+    golds = direct.embed([r["next_observation"] for r in records])
     expected = sum(float(p @ g) for p, g in zip(predictions, golds, strict=True)) / 3
     assert -1.0 <= summary["cosine_similarity"] <= 1.0
     assert summary["cosine_similarity"] == pytest.approx(expected, abs=1e-5)

@@ -23,6 +23,7 @@ from worldevolver.evals.plan.trials import TrialRecord
 from worldevolver.evals.runs.records import TransitionRecord
 from worldevolver.evals.scoring.stats import mean_std, wilson
 from worldevolver.lm.usage import Usage
+from worldevolver.programs.base import Foresight
 from worldevolver.text import token_f1
 
 ORDER0 = [("a b", "a b", 0.9), ("a d", "a b c", 0.2)]
@@ -32,9 +33,10 @@ ORDER1 = [("x", "y", 0.6), ("p q", "p q", 0.6), ("z", "w", 0.3)]
 def chain(method: str, order: int, rows: list[tuple[str, str, float | None]], seconds: float) -> ChainData:
     config = {"model": "m", "env": "alfworld", "method": method, "k_episodic": 5, "k_semantic": 1,
               "order_seed": order, "preset": "fast", "embedder": None}
-    records = [TransitionRecord(index=i, trajectory_id=f"t{order}", step=i, action="act", prediction=p, gold=g,
-                                exact_match=p == g, token_f1=token_f1(p, g), confidence=q,
-                                usage=Usage(latency_s=seconds)) for i, (p, g, q) in enumerate(rows)]
+    records = [TransitionRecord(index=i, trajectory_id=f"t{order}", step=i, action="act", next_observation=g,
+                                foresight=Foresight(method=method, prediction=p, confidence=q,
+                                                    usage=Usage(latency_s=seconds)),
+                                exact_match=p == g, token_f1=token_f1(p, g)) for i, (p, g, q) in enumerate(rows)]
     return ChainData("predict", f"{method}-{order}", Path("."), config, identity=dict(config), transitions=records)
 
 

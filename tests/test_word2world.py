@@ -41,7 +41,7 @@ def test_steps_are_typed_and_privileged_text_stripped():
     first, second = steps[0], steps[1]
     assert first.trajectory_id == "w2w-0" and first.step == 0
     assert first.env == "alfworld" and first.task_type == "cool"
-    assert first.task == "put a cool apple in microwave."
+    assert first.goal == "put a cool apple in microwave."
     assert first.observation.startswith("You are in the middle of a room.")
     assert first.action == "go to fridge 1" and first.history == []
     assert first.next_observation.startswith("You arrive at fridge 1")
@@ -53,7 +53,7 @@ def test_steps_are_typed_and_privileged_text_stripped():
         assert PRIVILEGED_HEADER not in dumped and USER_HEADER not in dumped
     assert result.trajectories[0].privileged == "The apple is in fridge 1."
     assert result.trajectories[1].privileged is None
-    assert steps[2].env == "" and steps[2].task == ""
+    assert steps[2].env == "" and steps[2].goal == ""
 
 
 def test_round_trip_is_lossless(tmp_path):

@@ -60,7 +60,7 @@ def examples_from_trajectories(trajectories: Sequence[Trajectory], limit: int | 
             if limit is not None and len(examples) >= limit:
                 return examples
             examples.append(dspy.Example(
-                task_goal=step.task, observation=step.observation, action=step.action,
+                task_goal=step.goal, observation=step.observation, action=step.action,
                 history=[(t.observation, t.action) for t in step.history], task_type=step.task_type,
                 trajectory_id=step.trajectory_id, step=step.step, next_observation=step.next_observation,
             ).with_inputs(*INPUT_KEYS))

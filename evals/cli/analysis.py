@@ -150,7 +150,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     records, _ = read_jsonl(Path(args.run) / "transitions.jsonl")
     if not records:
         raise SystemExit(f"no transition records in {args.run}")
-    tau = choose_tau([r.confidence for r in records], [r.token_f1 for r in records], args.target_f1,
+    tau = choose_tau([r.foresight.confidence for r in records], [r.token_f1 for r in records], args.target_f1,
                      min_retained=args.min_retained)
     path = Path(args.out)
     table = json.loads(path.read_text()) if path.exists() else {}

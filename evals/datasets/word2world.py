@@ -14,7 +14,7 @@ observation, as the simulators print it (:func:`goal_from_observation`): ALFWorl
 ``Your task is to: <goal>`` (the goal is the text after the marker, as ALFWorld's own
 ``goal`` is), ScienceWorld's and TextWorld's ``Your task is to <...>`` (the goal is that whole
 sentence, as ScienceWorld's task description is). A ``"task"`` key, when present and non-empty,
-wins; every :class:`TransitionStep` carries the goal in ``task`` (also as ``goal``).
+wins; every :class:`TransitionStep` carries it as ``goal``.
 """
 
 from __future__ import annotations
@@ -89,17 +89,12 @@ class TransitionStep(BaseModel):
     trajectory_id: str
     step: int
     env: str
-    task: str = Field(description="the task goal: the record's \"task\" key, else parsed from the first observation")
+    goal: str = Field(description="the task goal: the record's \"task\" key, else parsed from the first observation")
     task_type: str
     observation: str = Field(description="o_t, what the agent saw before acting")
     history: list[Turn] = Field(description="(o_i, a_i) for i < t")
     action: str
     next_observation: str = Field(description="the simulator's real reply o_{t+1}")
-
-    @property
-    def goal(self) -> str:
-        """The task goal (``task``)."""
-        return self.task
 
 
 def split_system(content: str) -> tuple[str | None, str]:
@@ -209,13 +204,13 @@ class Trajectory(BaseModel):
         """
         obs, acts = self.observations, self.actions
         env_key, task_type = str(self.extra.get("env", "")), str(self.extra.get("task_type", ""))
-        task = self.goal(env)
+        goal = self.goal(env)
         for t, action in enumerate(acts):
             yield TransitionStep(
                 trajectory_id=self.id,
                 step=t,
                 env=env_key,
-                task=task,
+                goal=goal,
                 task_type=task_type,
                 observation=obs[t],
                 history=[Turn(observation=obs[i], action=acts[i]) for i in range(t)],

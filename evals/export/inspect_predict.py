@@ -39,7 +39,7 @@ from worldevolver.memory.store import MemoryFileError
 
 def query_text(step: TransitionStep, history_turns: int = 0) -> str:
     """The world model's query as text: goal, the last ``history_turns`` turns, observation, action."""
-    lines = [f"Goal: {step.task}"] if step.task else []
+    lines = [f"Goal: {step.goal}"] if step.goal else []
     for turn in step.history[-history_turns:] if history_turns > 0 else []:
         lines += [f"Past observation: {turn.observation}", f"Past action: {turn.action}"]
     lines += [f"Current observation: {step.observation}", f"Action: {step.action}"]
@@ -83,39 +83,43 @@ def prediction_samples(log: Any, folder: Path, summary: PredictSummary, *, at: d
     cosines: list[float | None] = [None] * len(records)
     embedder = make_embedder(config.get("embedder"), api_base=config.get("embedder_api_base")) if cosine else None
     if embedder is not None and records:
-        cosines = list(cosine_similarities(embedder, [r.prediction for r in records], [r.gold for r in records]))
+        cosines = list(cosine_similarities(embedder, [r.foresight.prediction for r in records],
+                                           [r.next_observation for r in records]))
     samples = []
     for record, cos in zip(records, cosines, strict=True):
+        fs, update = record.foresight, record.update
+        grounding = fs.grounding
         step = steps.get((record.trajectory_id, record.step))
         known = step is not None and step.action == record.action
         text = query_text(step, int(config.get("history_turns", 0) or 0)) if known else f"Action: {record.action}"
         sent = prompts.find([record.action, step.observation if known else None],
-                            "" if record.failed else record.prediction, record.usage.prompt_keys)
+                            "" if fs.failed else fs.prediction, fs.usage.prompt_keys)
         prompt = chat_messages(sent) if sent else [ChatMessageUser(content=text, source="input")]
-        output = ModelOutput.from_content(summary.model, record.prediction,
-                                          error=record.failure if record.failed else None)
-        tokens = ModelUsage(input_tokens=record.usage.prompt_tokens, output_tokens=record.usage.completion_tokens,
-                            total_tokens=record.usage.prompt_tokens + record.usage.completion_tokens)
+        output = ModelOutput.from_content(summary.model, fs.prediction,
+                                          error=fs.failure if fs.failed else None)
+        tokens = ModelUsage(input_tokens=fs.usage.prompt_tokens, output_tokens=fs.usage.completion_tokens,
+                            total_tokens=fs.usage.prompt_tokens + fs.usage.completion_tokens)
         output.usage = tokens
         metadata = {
-            "confidence": record.confidence, "mean_logprob": record.mean_logprob,
-            "confidence_source": record.confidence_source, "visible": record.visible,
+            "confidence": fs.confidence, "mean_logprob": fs.mean_logprob,
+            "confidence_source": fs.confidence_source, "visible": fs.visible,
             "trajectory_id": record.trajectory_id, "step": record.step, "task_type": record.task_type,
             "input_source": "recorded call" if sent else "data" if known else "record", "query": text,
             "prompt_key": sent.key if sent else None,
-            "retrieved": record.retrieved, "retrieved_next": record.retrieved_next, "rule_keys": record.rule_keys,
-            "rules_shown": [rules.get(k, {"key": k, "text": None}) for k in record.rule_keys],
-            "mismatch": record.mismatch, "critic_ran": record.critic_ran, "failed": record.failed,
-            "failure": record.failure, "update_failures": record.update_failures,
-            "retrieval_ms": record.retrieval_ms, "usage": _usage(record.usage),
-            "update_usage": _usage(record.update_usage), "extra": record.extra}
+            "retrieved": grounding.retrieved, "retrieved_next": grounding.retrieved_next,
+            "rule_keys": grounding.rule_keys,
+            "rules_shown": [rules.get(k, {"key": k, "text": None}) for k in grounding.rule_keys],
+            "mismatch": update.mismatch, "critic_ran": update.critic_ran, "failed": fs.failed,
+            "failure": fs.failure, "update_failures": update.failures,
+            "retrieval_ms": grounding.retrieval_ms, "usage": _usage(fs.usage),
+            "update_usage": _usage(update.usage), "extra": fs.extra}
         samples.append(log.EvalSample(
-            id=record.index + 1, epoch=1, input=prompt, target=record.gold,
-            messages=[*prompt, ChatMessageAssistant(content=record.prediction, model=summary.model,
+            id=record.index + 1, epoch=1, input=prompt, target=record.next_observation,
+            messages=[*prompt, ChatMessageAssistant(content=fs.prediction, model=summary.model,
                                                     source="generate")],
             output=output, scores=prediction_scores(record, cos, config.get("embedder")), metadata=metadata,
             model_usage={summary.model: tokens},
-            total_time=record.usage.latency_s + record.update_usage.latency_s, working_time=record.usage.latency_s,
-            events=[model_event(summary.model, prompt, output, at, record.usage.latency_s,
-                                {"confidence": record.confidence, "visible": record.visible})]))
+            total_time=fs.usage.latency_s + update.usage.latency_s, working_time=fs.usage.latency_s,
+            events=[model_event(summary.model, prompt, output, at, fs.usage.latency_s,
+                                {"confidence": fs.confidence, "visible": fs.visible})]))
     return samples

@@ -83,12 +83,12 @@ def prediction_scores(record: Any, cosine: float | None, embedder: str | None) -
     (the unrounded value in the score's metadata)."""
     from inspect_ai.scorer import Score
 
-    overlap, n_pred, n_gold = overlap_counts(record.prediction, record.gold)
+    overlap, n_pred, n_gold = overlap_counts(record.foresight.prediction, record.next_observation)
     match = "matches" if record.exact_match else "does not match"
     scores = {
-        "exact_match": Score(value=1.0 if record.exact_match else 0.0, answer=record.prediction,
+        "exact_match": Score(value=1.0 if record.exact_match else 0.0, answer=record.foresight.prediction,
                              explanation=f"the prediction {match} the gold next observation (normalised text)"),
-        "token_f1": Score(value=round(record.token_f1, SCORE_DIGITS), answer=record.prediction,
+        "token_f1": Score(value=round(record.token_f1, SCORE_DIGITS), answer=record.foresight.prediction,
                           explanation=f"{overlap} tokens shared of {n_pred} predicted and {n_gold} gold "
                                       f"(precision {overlap}/{n_pred}, recall {overlap}/{n_gold})",
                           metadata={"value": record.token_f1, "overlap": overlap, "predicted_tokens": n_pred,

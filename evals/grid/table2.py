@@ -140,8 +140,8 @@ def table2_rows(chains: list[ChainData]) -> list[Table2Row]:
         members.sort(key=lambda m: (m[0].config.get("order_seed") is not None, m[0].config.get("order_seed") or 0))
         pooled = [r for chain, _ in members for r in chain.transitions]
         sums = [s for _, s in members]
-        conf, f1s = [r.confidence for r in pooled], [r.token_f1 for r in pooled]
-        with_q = [r for r in pooled if r.confidence is not None]
+        conf, f1s = [r.foresight.confidence for r in pooled], [r.token_f1 for r in pooled]
+        with_q = [r for r in pooled if r.foresight.confidence is not None]
         rows.append(Table2Row(
             model=model, env=env, method=method, k_episodic=kme, k_semantic=kms,
             orders=[c.config.get("order_seed") for c, _ in members], n=[s.n for s in sums],
@@ -150,7 +150,8 @@ def table2_rows(chains: list[ChainData]) -> list[Table2Row]:
             cosine=[s.cosine_similarity for s in sums], ece_f1_pooled=ece_f1(conf, f1s),
             f1_c_index_pooled=c_index(conf, f1s), n_pooled=len(pooled),
             exact_matches_pooled=sum(r.exact_match for r in pooled),
-            mean_q_pooled=safe_mean(r.confidence for r in with_q), mean_f1_pooled=safe_mean(r.token_f1 for r in with_q),
+            mean_q_pooled=safe_mean(r.foresight.confidence for r in with_q),
+            mean_f1_pooled=safe_mean(r.token_f1 for r in with_q),
             n_with_q_pooled=len(with_q),
             seconds_per_transition=safe_mean(s.cost.seconds_per_transition for s in sums),
             llm_calls_per_transition=safe_mean(s.cost.llm_calls_per_transition for s in sums),

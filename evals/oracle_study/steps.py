@@ -101,7 +101,7 @@ def view_of(spec: EnvSpec, trajectory: Trajectory, step: TransitionStep) -> Agen
     nexts = [h.observation for h in step.history[1:]] + [step.observation] if step.history else []
     turns = [Turn(action=h.action, observation=o) for h, o in zip(step.history, nexts, strict=True)]
     return AgentView(env=spec.key, task_id=str(trajectory.extra.get("task_id", "")), task_type=step.task_type,
-                     goal=step.task, initial_observation=trajectory.initial_observation, turns=turns)
+                     goal=step.goal, initial_observation=trajectory.initial_observation, turns=turns)
 
 
 def same_action(spec: EnvSpec, a: str, b: str) -> bool:
@@ -110,7 +110,7 @@ def same_action(spec: EnvSpec, a: str, b: str) -> bool:
 
 
 def query_of(step: TransitionStep, action: str, trajectory_id: str) -> Query:
-    return Query(goal=step.task, observation=step.observation, action=action, task_type=step.task_type,
+    return Query(goal=step.goal, observation=step.observation, action=action, task_type=step.task_type,
                  history=[(h.observation, h.action) for h in step.history], trajectory_id=trajectory_id,
                  step=step.step)
 

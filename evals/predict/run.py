@@ -58,7 +58,7 @@ def run_order_seed(order_seed: int | None, run_seed: int) -> int | None:
 
 def query_of(step: TransitionStep) -> Query:
     """The world model's view of a step (the privileged section was stripped by the loader)."""
-    return Query(goal=step.task, observation=step.observation, action=step.action,
+    return Query(goal=step.goal, observation=step.observation, action=step.action,
                  history=[(t.observation, t.action) for t in step.history], task_type=step.task_type,
                  trajectory_id=step.trajectory_id, step=step.step)
 
@@ -66,19 +66,14 @@ def query_of(step: TransitionStep) -> Query:
 def record_of(index: int, step: TransitionStep, foresight: Foresight, report: UpdateReport) -> TransitionRecord:
     """Score one prediction and pack everything logged about it."""
     grounding = foresight.grounding
+    top1 = grounding.model_copy(update={"retrieved": grounding.retrieved[:1],
+                                        "retrieved_next": grounding.retrieved_next[:1]})
     return TransitionRecord(
-        index=index, trajectory_id=step.trajectory_id, step=step.step, task_type=step.task_type, goal=step.task,
-        action=step.action,
-        prediction=foresight.prediction, gold=step.next_observation,
+        index=index, trajectory_id=step.trajectory_id, step=step.step, task_type=step.task_type, goal=step.goal,
+        action=step.action, next_observation=step.next_observation,
+        foresight=foresight.model_copy(update={"grounding": top1}),
         exact_match=exact_match(foresight.prediction, step.next_observation),
-        token_f1=token_f1(foresight.prediction, step.next_observation),
-        confidence=foresight.confidence, mean_logprob=foresight.mean_logprob,
-        confidence_source=foresight.confidence_source, visible=foresight.visible, usage=foresight.usage,
-        update_usage=report.usage, retrieval_ms=grounding.retrieval_ms, retrieved=grounding.retrieved[:1],
-        retrieved_next=grounding.retrieved_next[:1], rule_keys=grounding.rule_keys, mismatch=report.mismatch,
-        factorization_failed=report.factorization_failed,
-        critic_ran=report.critic_ran, failed=foresight.failed, failure=foresight.failure,
-        update_failures=report.failures, budget_hits=foresight.budget_hits, extra=foresight.extra)
+        token_f1=token_f1(foresight.prediction, step.next_observation), update=report)
 
 
 def committed_trajectories(trajectories: list[Trajectory], records: list[TransitionRecord], env: str) -> int:
@@ -187,7 +182,7 @@ class PredictRun:
                     record = record_of(index, step, foresight, report)
                     writer.write(record)
                     records.append(record)
-                    streak.add(counts_as_failure(record), record.failure)
+                    streak.add(counts_as_failure(record), record.foresight.failure)
                     index += 1
                     em_sum += record.exact_match
                     bar.update(1, em=em_sum / index)

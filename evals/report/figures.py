@@ -50,13 +50,13 @@ def reliability_bins(records: Sequence[TransitionRecord], bins: int = BINS) -> l
     """Per non-empty confidence bin: its range, count, mean q, mean token F1 and EM (steps without q left out)."""
     groups: dict[int, list[TransitionRecord]] = {}
     for r in records:
-        if r.confidence is not None:
-            groups.setdefault(min(bins - 1, int(r.confidence * bins)), []).append(r)
+        if r.foresight.confidence is not None:
+            groups.setdefault(min(bins - 1, int(r.foresight.confidence * bins)), []).append(r)
     rows = []
     for b in sorted(groups):
         rs = groups[b]
         rows.append({"low": b / bins, "high": (b + 1) / bins, "n": len(rs),
-                     "confidence": sum(r.confidence or 0.0 for r in rs) / len(rs),
+                     "confidence": sum(r.foresight.confidence or 0.0 for r in rs) / len(rs),
                      "token_f1": sum(r.token_f1 for r in rs) / len(rs),
                      "exact_match": sum(r.exact_match for r in rs) / len(rs)})
     return rows
@@ -65,7 +65,7 @@ def reliability_bins(records: Sequence[TransitionRecord], bins: int = BINS) -> l
 def reliability_diagram(runs: Sequence[tuple[str, Sequence[TransitionRecord]]], path: str | Path,
                         bins: int = BINS) -> Path | None:
     """One reliability panel per ``(label, records)`` run with confidences; None when no run has any."""
-    runs = [(label, records) for label, records in runs if any(r.confidence is not None for r in records)]
+    runs = [(label, records) for label, records in runs if any(r.foresight.confidence is not None for r in records)]
     if not runs:
         return None
     plt = _pyplot()
@@ -77,7 +77,7 @@ def reliability_diagram(runs: Sequence[tuple[str, Sequence[TransitionRecord]]], 
                label="token F1")
         ax.plot(centers, [r["exact_match"] for r in rows], "o", color="#dd8452", label="EM")
         ax.plot([0, 1], [0, 1], "--", color="grey", linewidth=1)
-        ece = ece_f1([r.confidence for r in records], [r.token_f1 for r in records], bins)
+        ece = ece_f1([r.foresight.confidence for r in records], [r.token_f1 for r in records], bins)
         ax.set_title(f"{label}\nECE-F1 {ece:.3f}" if ece is not None else label, fontsize=8)
         ax.set_xlim(0, 1)
         ax.set_ylim(0, 1)

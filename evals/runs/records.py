@@ -10,15 +10,21 @@ from typing import Any
 
 from pydantic import BaseModel, Field, ValidationError
 
-from worldevolver.lm.usage import Usage
 from worldevolver.memory.store import append_durable
+from worldevolver.programs.base import Foresight, UpdateReport
 
 TRANSITIONS = "transitions.jsonl"
 """A prediction run's record file: one :class:`TransitionRecord` per line."""
 
 
 class TransitionRecord(BaseModel):
-    """One evaluated transition of a ``predict`` run (one JSON line of ``transitions.jsonl``)."""
+    """One evaluated transition of a ``predict`` run (one JSON line of ``transitions.jsonl``).
+
+    It nests what the world model returned (its :class:`~worldevolver.programs.base.Foresight`, whose
+    grounding keeps the top-1 retrieved transition) and what the memory update did and cost (its
+    :class:`~worldevolver.programs.base.UpdateReport`), and scores the prediction against the real
+    next observation.
+    """
 
     index: int = Field(description="position in deployment order")
     trajectory_id: str
@@ -26,28 +32,12 @@ class TransitionRecord(BaseModel):
     task_type: str = ""
     goal: str = Field("", description="the task goal the agent was after (the world model's \"Task goal:\")")
     action: str
-    prediction: str
-    gold: str
+    next_observation: str = Field(description="the real next observation (what the prediction is scored against)")
+    foresight: Foresight
     exact_match: bool
     token_f1: float
-    confidence: float | None = None
-    mean_logprob: float | None = None
-    confidence_source: str = "unavailable"
-    visible: bool = True
-    usage: Usage = Field(default_factory=Usage, description="the prediction's LLM calls, tokens and wall time")
-    update_usage: Usage = Field(default_factory=Usage, description="the memory update's (factorizer, critic)")
-    retrieval_ms: float = 0.0
-    retrieved: list[str] = Field(default_factory=list, description="provenance id of the top-1 retrieved transition")
-    retrieved_next: list[str] = Field(default_factory=list)
-    rule_keys: list[str] = Field(default_factory=list)
-    mismatch: bool | None = None
-    factorization_failed: bool = Field(False, description="g failed; the match fell back to normalised strings")
-    critic_ran: bool = False
-    failed: bool = False
-    failure: str | None = None
-    update_failures: list[str] = Field(default_factory=list)
-    budget_hits: list[str] = Field(default_factory=list, description="budgets the prediction's prompt or reply hit")
-    extra: dict[str, Any] = Field(default_factory=dict)
+    update: UpdateReport = Field(default_factory=UpdateReport, description="the memory update's (factorizer, "
+                                                                             "critic)")
 
 
 def counts_as_failure(record: TransitionRecord) -> bool:
@@ -56,7 +46,7 @@ def counts_as_failure(record: TransitionRecord) -> bool:
     A method that asked no model and had nothing to answer (retrieval-copy's "no episodic match")
     abstained: its record is ``failed`` but nothing went wrong, so it does not count.
     """
-    return record.failed and record.usage.llm_calls > 0
+    return record.foresight.failed and record.foresight.usage.llm_calls > 0
 
 
 def read_jsonl(path: str | Path, model: type[BaseModel] = TransitionRecord) -> tuple[list[Any], int]:

@@ -200,13 +200,13 @@ def _block(records: Sequence[TransitionRecord]) -> Scores:
     n = len(records)
     return Scores(n=n, exact_match=sum(r.exact_match for r in records) / n if n else 0.0,
                   token_f1_mean=sum(r.token_f1 for r in records) / n if n else 0.0,
-                  token_f1_micro=micro_f1((r.prediction, r.gold) for r in records))
+                  token_f1_micro=micro_f1((r.foresight.prediction, r.next_observation) for r in records))
 
 
 def top1_retrieval_accuracy(records: Sequence[TransitionRecord]) -> RetrievalAccuracy:
     """Share of steps whose top-1 retrieved next observation equals the gold one (normalised)."""
-    with_hits = [r for r in records if r.retrieved_next]
-    hits = sum(normalize(r.retrieved_next[0]) == normalize(r.gold) for r in with_hits)
+    with_hits = [r for r in records if r.foresight.grounding.retrieved_next]
+    hits = sum(normalize(r.foresight.grounding.retrieved_next[0]) == normalize(r.next_observation) for r in with_hits)
     return RetrievalAccuracy(n_retrieved=len(with_hits), accuracy=hits / len(with_hits) if with_hits else None,
                              accuracy_over_all=hits / len(records) if records else None)
 
@@ -243,15 +243,17 @@ def summarize(records: Sequence[TransitionRecord], run: dict[str, Any], embedder
 
     cosine = None
     if embedder is not None and records:
-        cos = cosine_similarities(embedder, [r.prediction for r in records], [r.gold for r in records])
+        cos = cosine_similarities(embedder, [r.foresight.prediction for r in records],
+                                  [r.next_observation for r in records])
         cosine = sum(cos) / len(cos)
 
-    confidences = [r.confidence for r in records]
+    confidences = [r.foresight.confidence for r in records]
     ems = [r.exact_match for r in records]
     f1s = [r.token_f1 for r in records]
-    usage = [r.usage for r in records]
-    total = [r.usage + r.update_usage for r in records]
-    retrieval = [r.retrieval_ms for r in records if r.retrieved_next or r.retrieval_ms > 0]
+    usage = [r.foresight.usage for r in records]
+    total = [r.foresight.usage + r.update.usage for r in records]
+    groundings = [r.foresight.grounding for r in records]
+    retrieval = [g.retrieval_ms for g in groundings if g.retrieved_next or g.retrieval_ms > 0]
     whole = sum(total, Usage())
     cost_usd = whole.cost_usd  # an unknown price anywhere makes the total None
     return PredictSummary(
@@ -265,11 +267,11 @@ def summarize(records: Sequence[TransitionRecord], run: dict[str, Any], embedder
         cosine_similarity=cosine,
         calibration=Calibration(
             n_with_confidence=sum(c is not None for c in confidences),
-            sources=sorted({r.confidence_source for r in records}),
+            sources=sorted({r.foresight.confidence_source for r in records}),
             retention=[RetentionPoint(**row) for row in retention_curve(confidences, ems, f1s)],
             ece_f1=ece_f1(confidences, f1s),
             f1_c_index=c_index(confidences, f1s),
-            visible_fraction=sum(r.visible for r in records) / n if n else None),
+            visible_fraction=sum(r.foresight.visible for r in records) / n if n else None),
         top1_retrieval=top1_retrieval_accuracy(records),
         cost=PredictCost(
             seconds_per_transition=safe_mean(u.latency_s for u in total),
@@ -283,14 +285,14 @@ def summarize(records: Sequence[TransitionRecord], run: dict[str, Any], embedder
             retrieval_ms_per_call=safe_mean(retrieval), cost_usd=cost_usd,
             cost_usd_per_transition=cost_usd / n if cost_usd is not None and n else None,
             reused_prompt_share=_reused_share(total)),
-        failures=Failures(n=sum(r.failed for r in records),
-                          examples=[r.failure for r in records if r.failed][:5],
-                          update_failures=sum(bool(r.update_failures) for r in records),
-                          update_examples=[f for r in records for f in r.update_failures][:5]),
-        memory=MemoryActivity(critic_runs=sum(r.critic_ran for r in records),
-                              mismatches=sum(bool(r.mismatch) for r in records),
-                              steps_with_rules_shown=sum(bool(r.rule_keys) for r in records),
-                              factorization_failures=sum(r.factorization_failed for r in records)),
-        budget_hits=count_budget_hits(hit for r in records for hit in r.budget_hits),
+        failures=Failures(n=sum(r.foresight.failed for r in records),
+                          examples=[r.foresight.failure for r in records if r.foresight.failed][:5],
+                          update_failures=sum(bool(r.update.failures) for r in records),
+                          update_examples=[f for r in records for f in r.update.failures][:5]),
+        memory=MemoryActivity(critic_runs=sum(r.update.critic_ran for r in records),
+                              mismatches=sum(bool(r.update.mismatch) for r in records),
+                              steps_with_rules_shown=sum(bool(r.foresight.grounding.rule_keys) for r in records),
+                              factorization_failures=sum(r.update.factorization_failed for r in records)),
+        budget_hits=count_budget_hits(hit for r in records for hit in r.foresight.budget_hits),
         truncated_calls=whole.truncated_calls,
     )
