@@ -8,14 +8,16 @@ Presets (measured side by side in ``docs/results.md``):
 * ``fast``: the environment's deterministic template parser as g, the deterministic
   :class:`~worldevolver.programs.memory_programs.TripleDiffCritic`, the completion layout on the
   embedded base model (the paper layout elsewhere), and retrieved cards whose state is cut to
-  :data:`FAST_CARD_STATE_WORDS` words (the next observation stays whole). No LLM call besides
-  the prediction itself.
+  :data:`FAST_CARD_STATE_WORDS` words (the next observation stays whole); an environment's own
+  fast settings (k_ME, rules order, card words, memo agreement) come in through
+  :func:`preset_config`'s ``fast_defaults``. No LLM call besides the prediction itself.
 * ``auto`` (the default of ``predict`` and ``plan``): ``fast`` on the embedded base model
   (``local/…``), ``paper`` on every other backbone (:func:`resolve_preset`, the one place that decides).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -73,9 +75,8 @@ PresetChoice = Literal["auto", "paper", "fast"]
 PRESETS: tuple[str, ...] = ("paper", "fast")
 PRESET_CHOICES: tuple[str, ...] = ("auto", *PRESETS)
 FAST_CARD_STATE_WORDS = 12
-"""Words kept of a retrieved card's state under ``fast``: chosen on an evaluation set; re-derived on
-training data it differs by environment (``docs/results.md``, "Fast-preset settings on training data"),
-and moves to each environment's spec with the other fast-preset defaults."""
+"""Words kept of a retrieved card's state under ``fast`` where the environment's own fast settings
+(``EnvSpec.fast_preset``, passed to :func:`preset_config`) name none."""
 
 
 
@@ -118,11 +119,18 @@ agent: ``agent_max_tokens`` and ``history_token_budget``), documented in ``docs/
 WM_BUDGETS = ("max_tokens", "retrieved_token_budget", "rules_token_budget", "token_counter")
 
 
-def preset_config(config: WorldModelConfig, preset: str, lm: Any) -> WorldModelConfig:
-    """``config`` with the preset's values for the fields the caller did not set explicitly."""
+def preset_config(config: WorldModelConfig, preset: str, lm: Any,
+                  fast_defaults: Mapping[str, Any] | None = None) -> WorldModelConfig:
+    """``config`` with the preset's values for the fields the caller did not set explicitly.
+
+    Args:
+        fast_defaults: the environment's own ``fast`` settings (its ``EnvSpec.fast_preset``), over the preset's.
+    """
     preset = resolve_preset(preset, lm)
     fast = preset == "fast"
     defaults = {"layout": "completion" if fast and is_local(lm) else "paper",
                 "card_state_words": FAST_CARD_STATE_WORDS if fast else None,
                 **{k: PRESET_BUDGETS[preset][k] for k in WM_BUDGETS}}
+    if fast:
+        defaults.update(fast_defaults or {})
     return config.model_copy(update={k: v for k, v in defaults.items() if k not in config.model_fields_set})

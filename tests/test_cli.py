@@ -107,8 +107,10 @@ def test_predict_and_plan_options_keep_their_defaults():
     assert (predict.method, predict.preset, predict.layout, predict.k_episodic, predict.k_semantic, predict.tau,
             predict.history_turns, predict.order_seed, predict.reset, predict.limit, predict.max_tokens,
             predict.embedder, predict.progress, predict.temperature, predict.top_p, predict.seed,
-            predict.cache_mode) == ("worldevolver", "auto", None, 5, 1, None, 0, None, "none", None, None, "minilm",
-                                    "auto", 0.0, 0.5, 42, "live")  # max_tokens None: the preset's
+            predict.cache_mode) == ("worldevolver", "auto", None, None, 1, None, 0, None, "none", None, None, "minilm",
+                                    "auto", 0.0, 0.5, 42, "live")  # max_tokens, k_episodic None: the preset's
+    # k_ME, the rules order, card words and memo agreement: the preset's, under fast the environment's (on purpose)
+    assert (predict.rules_order, predict.card_state_words, predict.memo_min_agree) == (None, None, None)
     plan = parser.parse_args(["plan", "--env", "alfworld", "--no-progress"])
     assert (plan.agent, plan.world_model, plan.trials, plan.max_steps, plan.foresight, plan.agent_max_tokens,
             plan.retry_temperature, plan.simplifications, plan.progress) == (
@@ -118,6 +120,7 @@ def test_predict_and_plan_options_keep_their_defaults():
     from worldevolver.options import model_from_args
 
     assert model_from_args(PredictConfig, predict).max_tokens == 160  # auto -> fast on the embedded model
+    assert model_from_args(PredictConfig, predict).k_episodic == 1  # ALFWorld's own fast k_ME
     assert model_from_args(PlanConfig, plan).agent_max_tokens == 128
     with pytest.raises(SystemExit):
         parser.parse_args(["predict", "--data", "d", "--env", "alfworld", "--layout", "nope"])

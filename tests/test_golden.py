@@ -62,6 +62,8 @@ def moved(key: str) -> str:
     return f"{TRANSITION_MOVED[head]}.{key}" if head in TRANSITION_MOVED else key
 
 
+# Options recorded as None ("the preset's") that a config now resolves to the number the preset gives.
+NOW_RESOLVED = ("config.card_state_words",)
 # Information the records did not carry before (nothing to compare it with).
 NEW = ("cost_usd", "wm_usage.llm_calls", "goal", "factorization_failed", "budget_hits", "cached_prompt_tokens",
        "truncated_calls", "progress_agentboard", "prompt_keys", "foresight.method", "update.rules_created")
@@ -131,6 +133,8 @@ def test_golden_case_replays_identically(name, store, tmp_path, monkeypatch):
             a = canonical(a, old=False, is_step=is_step)
             if file == "summary.json":  # a summary may gain keys; every recorded one must hold its value
                 a = {k: v for k, v in a.items() if k in e}
+                for key in [k for k in NOW_RESOLVED if k in e and e[k] is None]:  # "the preset's": now its number
+                    e.pop(key), a.pop(key, None)
             for key in [k for k in e if "cosine" in k and isinstance(e[k], float)]:
                 # MiniLM embeddings in numpy: BLAS summation order moves the 9th digit between processes
                 assert a.pop(key) == pytest.approx(e.pop(key), rel=1e-7), key

@@ -32,6 +32,8 @@ def shards(tmp_path: Path, base: list[str], first: list[str], second: list[str])
 @pytest.mark.parametrize(("first", "second", "field"), [
     (["--orders", "0", "--preset", "fast"], ["--orders", "1", "--preset", "paper"], "preset"),
     (["--orders", "0"], ["--orders", "1", "--temperature", "0.3"], "temperature"),
+    # an environment's own fast default against an explicit other value, in the same environment
+    (["--orders", "0"], ["--orders", "1", "--rules-order", "ranked"], "rules_order"),
 ])
 def test_merge_refuses_prediction_shards_run_with_other_options(tmp_path, capsys, first, second, field):
     a, b = shards(tmp_path, PREDICT, first, second)

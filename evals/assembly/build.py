@@ -217,7 +217,7 @@ def world_model(method: str, lm: Any, *, env: str, preset: str = "auto", **optio
     Raises:
         pydantic.ValidationError: an option that is not a config field, or a bad value.
     """
-    from worldevolver.programs.config import resolve_preset
+    from worldevolver.programs.config import preset_config, resolve_preset
 
     library = options.pop("library", None)
     spec = get_spec(env)
@@ -228,6 +228,7 @@ def world_model(method: str, lm: Any, *, env: str, preset: str = "auto", **optio
         extra["make_env"] = lambda: spec.make(**spec.planning_kwargs(EnvOptions(), False))
     if "canonical" in row.options:
         extra["canonical"] = spec.canonical_action
+    config = preset_config(config, preset, lm, spec.fast_preset)
     return build_world_model(method, lm, config, preset=resolve_preset(preset, lm), parser=spec.factorizer,
                              library=library, **extra)
 

@@ -20,6 +20,8 @@ from worldevolver.evals.predict.config import PredictConfig
 from worldevolver.options import add_lm_options, add_model_options, model_from_args
 
 PAPER_METHODS = "zero-shot,rawm-phi,itp-i,episodic,semantic,worldevolver"
+PAPER_K_EPISODIC = 5
+"""table2's main k_ME when --k-episodic is not given, under either preset: the paper's Table 2 setting."""
 PAPER_SETTINGS = "none,zero-shot,rawm-phi,itp-i,episodic,semantic,worldevolver"
 
 
@@ -73,6 +75,14 @@ def exit_code(results: list[ChainResult], allow_failures: bool, out: str) -> int
     return failure_exit(sum(r.failures for r in results), "prediction(s) or step(s)", allow_failures, None)
 
 
+def unset_env_defaults(args: argparse.Namespace) -> list[str]:
+    """The options left unset whose ``fast`` default is each environment's own: a grid's chains resolve them
+    for their environment, not the first one's."""
+    from worldevolver.evals.runs.options import ENV_TUNED
+
+    return [key for key in ENV_TUNED if getattr(args, key, None) is None]
+
+
 def _cmd_table2(args: argparse.Namespace) -> int:
     from worldevolver.evals.grid.table2 import Table2Grid, table2_chains
 
@@ -83,13 +93,14 @@ def _cmd_table2(args: argparse.Namespace) -> int:
     endpoints = split_list(args.api_base)
     base = model_from_args(PredictConfig, args, env=envs[0], data=data[0], api_base=endpoints[0] if endpoints else None,
                            out=args.out).model_dump()
-    for key in ("env", "data", "method", "order_seed", "out"):
+    for key in ("env", "data", "method", "order_seed", "out", *unset_env_defaults(args)):
         base.pop(key)
     grid = Table2Grid(envs=envs, data=data, methods=split_list(args.methods), orders=ints(args.orders),
                       k_episodic_grid=ints(args.k_episodic_grid), k_semantic_grid=ints(args.k_semantic_grid),
                       k_sweep=args.k_sweep,
                       api_bases=endpoints, base=base, out=args.out)
-    return run_and_write("table2", grid, table2_chains(grid), args, main_k=(base["k_episodic"], base["k_semantic"]))
+    main_k = (base.get("k_episodic", PAPER_K_EPISODIC), base["k_semantic"])
+    return run_and_write("table2", grid, table2_chains(grid), args, main_k=main_k)
 
 
 def _cmd_table3(args: argparse.Namespace) -> int:
@@ -101,7 +112,7 @@ def _cmd_table3(args: argparse.Namespace) -> int:
     endpoints = split_list(args.api_base)
     base = model_from_args(PlanConfig, args, env=envs[0], api_base=endpoints[0] if endpoints else None,
                            out=args.out, reset="none").model_dump()  # the grid's --reset may be "both"
-    for key in ("env", "agent", "world_model", "foresight", "reset", "out"):
+    for key in ("env", "agent", "world_model", "foresight", "reset", "out", *unset_env_defaults(args)):
         base.pop(key)
     runs = base.pop("runs")  # complete runs of the whole grid: each chain is one run's
     grid = Table3Grid(envs=envs, agents=split_list(args.agent), world_models=split_list(args.world_models),

@@ -79,6 +79,9 @@ class EnvSpec:
             insertions through ``recorder`` (``build-transitions``).
         canonical_action: the command's canonical form, for comparing an agent's action with a teacher's
             (ALFWorld: ``put X in/on Y`` is ``move X to Y``); default: unchanged.
+        fast_preset: the :class:`~worldevolver.programs.config.WorldModelConfig` fields the ``fast`` preset
+            sets here, over its own (chosen on this environment's training split by the rule of
+            ``docs/results.md``, "Fast-preset settings on training data"); a field set explicitly wins.
     """
 
     key: str
@@ -101,6 +104,7 @@ class EnvSpec:
     shipped_sets: Mapping[str, str] = field(default_factory=dict)
     paper_tau: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
     canonical_action: Callable[[str], str] = str.strip
+    fast_preset: Mapping[str, Any] = field(default_factory=dict)
 
     def load_demos(self) -> list[dict[str, Any]]:
         """The shipped expert demonstrations (training tasks only)."""

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from worldevolver.evals.plan.trials import STEPS, TRIALS, TrialRecord
+from worldevolver.evals.runs.options import ENV_TUNED
 from worldevolver.evals.runs.records import TRANSITIONS, TransitionRecord
 from worldevolver.evals.runs.state import identity_diff
 from worldevolver.evals.runs.verified import read_checkpoint, read_summary, record_marks, verified_records
@@ -120,18 +121,24 @@ def row_key(chain: ChainData, aggregated: frozenset[str] | set[str]) -> str:
 def check_comparable(chains: Sequence[ChainData]) -> None:
     """Refuse chains of one kind whose identities differ in anything but a table axis (:data:`AXES`).
 
+    Chains of two environments may also differ in the options whose ``fast`` default is each
+    environment's own (:data:`~worldevolver.evals.runs.options.ENV_TUNED`); chains of one environment may not.
+
     Raises:
         ValueError: naming two such chains and every option in which they differ.
     """
-    first: dict[str, ChainData] = {}
+    first: dict[tuple[str, ...], ChainData] = {}
     for chain in chains:
-        reference = first.setdefault(chain.kind, chain)
         axes = AXES[chain.kind]
-        diff = identity_diff({k: v for k, v in reference.identity.items() if k not in axes},
-                             {k: v for k, v in chain.identity.items() if k not in axes})
-        if diff:
-            raise ValueError(f"{chain.folder} and {reference.folder} are runs with other options ({'; '.join(diff)}): "
-                             "their tables would mix them; merge chains run with the same options")
+        same_env = first.setdefault((chain.kind, str(chain.identity.get("env"))), chain)
+        any_env = first.setdefault((chain.kind,), chain)
+        for reference, ignored in ((same_env, axes), (any_env, axes | set(ENV_TUNED))):
+            diff = identity_diff({k: v for k, v in reference.identity.items() if k not in ignored},
+                                 {k: v for k, v in chain.identity.items() if k not in ignored})
+            if diff:
+                raise ValueError(f"{chain.folder} and {reference.folder} are runs with other options "
+                                 f"({'; '.join(diff)}): their tables would mix them; merge chains run with the "
+                                 "same options")
     data: dict[str, tuple[Any, Path]] = {}
     for chain in chains:
         if chain.kind == "predict":

@@ -65,7 +65,7 @@ def table2_chains(grid: Table2Grid) -> list[ChainSpec]:
                          "give one transition set per environment")
     for method in grid.methods:
         method_of(method)  # an unknown method: one line listing the known ones
-    base_kme, base_kms = int(grid.base.get("k_episodic", 5)), int(grid.base.get("k_semantic", 1))
+    base_kme, base_kms = int(grid.base.get("k_episodic", 5)), int(grid.base.get("k_semantic", 1))  # the paper's
     specs = []
     for env, data in zip(grid.envs, grid.data, strict=True):
         for method in grid.methods:

@@ -11,6 +11,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from worldevolver.evals.envs.registry import list_envs
+from worldevolver.evals.runs.options import env_fast_preset
 from worldevolver.evals.runs.spec import AgentSpec, RunSpec, WorldModelSpec
 from worldevolver.lm.factory import LMConfig
 from worldevolver.lm.replay import CacheMode
@@ -67,7 +68,7 @@ class OptimizeConfig(BaseModel):
         common = {"env": self.env, "lm": lm, "cache_mode": self.cache_mode, "cache_dir": self.cache_dir}
         preset = resolve_preset(self.preset, self.model)
         explicit = {"max_tokens": self.max_tokens, **({"layout": self.layout} if self.layout else {})}
-        config = preset_config(WorldModelConfig(**explicit), preset, self.model)
+        config = preset_config(WorldModelConfig(**explicit), preset, self.model, env_fast_preset(self.env))
         if self.agent:
             return RunSpec(**common, agent=AgentSpec(name=self.agent, layout=config.layout, max_tokens=128))
         return RunSpec(**common, world_model=WorldModelSpec(method=self.method, preset=preset, config=config))

@@ -30,6 +30,7 @@ from worldevolver.evals.oracle_study import metrics as osm
 from worldevolver.evals.oracle_study.config import OracleStudyConfig
 from worldevolver.evals.oracle_study.steps import STEPS, OracleStepRecord, study_step, study_steps, view_of
 from worldevolver.evals.runs.folder import FailureStreak, RunDir, RunStopped, check_cache_dir
+from worldevolver.evals.runs.options import env_fast_preset
 from worldevolver.evals.runs.progress import Progress
 from worldevolver.evals.runs.spec import NO_WORLD_MODEL, AgentSpec, LibrarySpec, RunSpec, WorldModelSpec, cell_tau
 from worldevolver.evals.runs.state import NOT_IDENTITY, config_defaults, folder_digest, run_identity
@@ -80,7 +81,8 @@ def study_spec(cfg: OracleStudyConfig, data: str, world_model: str | None = None
         library = LibrarySpec(data=data, env=cfg.env, embedder=cfg.embedder, embedder_api_base=cfg.embedder_api_base)
     settings = {"tau": resolve_study_tau(cfg, world_model), "max_tokens": cfg.wm_max_tokens,
                 **({"layout": cfg.layout} if cfg.layout else {})}
-    config = preset_config(WorldModelConfig(**settings), cfg.preset, cfg.model if row.uses_llm else None)
+    config = preset_config(WorldModelConfig(**settings), cfg.preset, cfg.model if row.uses_llm else None,
+                           env_fast_preset(cfg.env))
     return RunSpec(**common, world_model=WorldModelSpec(
         method=world_model, preset=cfg.preset, config=config, library=library, shadow="builder",
         corruption_rate=cfg.corruption_rate))

@@ -9,11 +9,13 @@ the HTTP timeout, ``preset`` resolved at validation); :class:`WorldModelOptions`
 from __future__ import annotations
 
 import sys
+from collections.abc import Mapping
 from typing import Any, ClassVar, Literal
 
 from pydantic import BaseModel, Field, PrivateAttr, model_validator
 from pydantic.fields import FieldInfo
 
+from worldevolver.evals.envs.registry import get_spec
 from worldevolver.evals.runs.spec import RawmKey
 from worldevolver.programs.config import (
     PRESET_BUDGETS,
@@ -72,6 +74,22 @@ class RunConfigBase(BaseModel):
             print(line, file=sys.stderr)
 
 
+ENV_TUNED = ("k_episodic", "rules_order", "card_state_words", "memo_min_agree")
+"""The options whose default under ``fast`` is the environment's (``EnvSpec.fast_preset``), resolved at validation."""
+
+
+def env_fast_preset(env: str) -> Mapping[str, Any]:
+    """The ``fast`` settings of environment ``env`` (its ``EnvSpec.fast_preset``).
+
+    Raises:
+        ValueError: an unknown environment (one line listing the known ones).
+    """
+    try:
+        return get_spec(env).fast_preset
+    except KeyError as exc:
+        raise ValueError(str(exc)) from None
+
+
 RUN_SEED_STRIDE = 1000
 WORLD_MODEL_OPTIONS = ("k_episodic", "k_semantic", "history_turns", "card_state_words", "card_observation_words",
                        "memo_min_agree", "retrieved_token_budget", "rules_token_budget", "rules_overflow",
@@ -100,13 +118,17 @@ class WorldModelOptions(RunConfigBase):
 
     preset_fields: ClassVar[dict[str, str]] = {}
 
-    k_episodic: int = wm_option("k_episodic")
+    k_episodic: int | None = wm_option(
+        "k_episodic", None, "k_ME, retrieved transitions per prediction (default: paper 5; fast: the environment's)")
     k_semantic: int = wm_option("k_semantic")
     history_turns: int = wm_option("history_turns")
     card_state_words: int | None = wm_option(
-        "card_state_words", description="words kept of each retrieved card's state (default: fast 12, paper whole)")
+        "card_state_words", description="words kept of each retrieved card's state (default: paper whole; fast: the "
+                                        "environment's, 6 or 12)")
     card_observation_words: int | None = wm_option("card_observation_words")
-    memo_min_agree: int = wm_option("memo_min_agree")
+    memo_min_agree: int | None = wm_option(
+        "memo_min_agree", None, "worldevolver-memo: exact-action records that must agree to answer from memory "
+                                "(default: paper 2; fast: the environment's)")
     decoder: Literal["plain", "lookup"] = Field(
         "plain", description="embedded model's decoder: plain, or lookup (prompt-lookup drafts; the same output, "
                              "on a flash-attention context)")
@@ -125,7 +147,9 @@ class WorldModelOptions(RunConfigBase):
     rules_token_budget: int | None = Field(
         None, ge=0, description="token cap of the rules block (0: none; default: paper none, fast 400)")
     rules_overflow: Literal["skip", "stop"] = wm_option("rules_overflow")
-    rules_order: Literal["ranked", "stable"] = wm_option("rules_order")
+    rules_order: Literal["ranked", "stable"] | None = wm_option(
+        "rules_order", None, "rules by evidence with their scores (ranked, the paper) or in creation order without "
+                             "scores (stable) (default: paper ranked; fast: the environment's)")
     token_counter: Literal["approx", "backbone"] | None = Field(
         None, description="budget token counts: approx (words x 1.3) or backbone (its tokenizer; litellm's "
                           "token_counter); default: paper backbone, fast approx")
@@ -135,13 +159,18 @@ class WorldModelOptions(RunConfigBase):
 
     @model_validator(mode="after")
     def _resolve_budgets(self) -> Any:
-        budgets = PRESET_BUDGETS[resolve_preset(self.preset, self.model)]
+        preset = resolve_preset(self.preset, self.model)
+        budgets = PRESET_BUDGETS[preset]
         names = {"retrieved_token_budget": "retrieved_token_budget", "rules_token_budget": "rules_token_budget",
                  "token_counter": "token_counter", **self.preset_fields}
         for field, key in names.items():
             if getattr(self, field) is None:
                 value = budgets[key]
                 setattr(self, field, 0 if value is None else value)
+        tuned = preset_config(WorldModelConfig(), preset, self.model, env_fast_preset(self.env))
+        for field in ENV_TUNED:
+            if getattr(self, field) is None:
+                setattr(self, field, getattr(tuned, field))
         return self
 
     def world_model_settings(self) -> dict[str, Any]:

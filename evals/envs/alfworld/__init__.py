@@ -52,4 +52,5 @@ SPEC = EnvSpec(
                   "alfworld-unseen-long": "alfworld_valid_unseen_long.json"},
     canonical_action=to_engine_command,
     paper_tau={"gemma": {"react": 1 - 1e-4, "reflact": 1 - 1e-5}, "gpt": {"react": 1 - 1e-6, "reflact": 1 - 1e-6}},
+    fast_preset={"rules_order": "stable", "k_episodic": 1, "card_state_words": 6, "memo_min_agree": 1},
 )

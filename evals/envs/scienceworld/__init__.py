@@ -51,4 +51,5 @@ SPEC = EnvSpec(
     shipped_sets={"scienceworld-small": "scienceworld_dev_small.json",
                   "scienceworld-test-long": "scienceworld_test_long.json"},
     paper_tau={"gemma": {"react": 1 - 1e-4, "reflact": 1 - 1e-4}, "gpt": {"react": 1 - 1e-4, "reflact": 1 - 1e-3}},
+    fast_preset={"card_state_words": 6, "memo_min_agree": 1},
 )

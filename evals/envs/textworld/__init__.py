@@ -58,6 +58,7 @@ SPEC = EnvSpec(
     default_split="valid",
     splits=SPLITS,
     taskset="textworld_test30",
+    fast_preset={"rules_order": "stable", "k_episodic": 1, "memo_min_agree": 1},
     progress_definition="points / max points of the game (0 until the quest is done), max over steps and trials",
     select_tasks=select_tasks,
     play_episode=play_episode,
