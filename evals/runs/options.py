@@ -109,8 +109,10 @@ def wm_option(name: str, default: Any = ..., description: str | None = None) -> 
 class WorldModelOptions(RunConfigBase):
     """The world-model options ``predict`` and ``plan`` share (one option set), budgets resolved by preset.
 
-    A budget left unset takes the resolved preset's value (``programs.config.PRESET_BUDGETS``), so
-    the run config, the checkpoint and the summary hold the number used; ``0`` means no cap.
+    A budget left unset takes the resolved preset's value (``programs.config.PRESET_BUDGETS``), and an
+    option of :data:`ENV_TUNED` left unset the preset's for this config's environment (under ``fast``
+    its ``EnvSpec.fast_preset``), so the run config, the checkpoint and the summary hold the number
+    used; ``0`` means no cap.
     Subclasses name their own budget fields in ``preset_fields`` (field -> ``PRESET_BUDGETS`` key).
     ``run_seed`` r shifts every sampling seed by ``RUN_SEED_STRIDE`` × r and the task order (see
     ``docs/protocol.md``): three runs with seeds 0, 1, 2 are three different complete runs.
