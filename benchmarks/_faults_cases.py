@@ -61,7 +61,7 @@ def misuse(args: list[str], ref_dir: Path, trace: list[str], work: Path, tally: 
         rc, text = run([*args, "--out", str(out)], work / "logs" / "two-writers.log")
     tally.add("two writers", 1, int(one_line_error(rc, text, "is in use")), text)
     rc, text = run([*args, "--out", str(out), "--k-episodic", "3"], work / "logs" / "identity.log")
-    tally.add("resume with other options", 1, int(one_line_error(rc, text, "other options (k_episodic: 5 -> 3)")), text)
+    tally.add("resume with other options", 1, int(one_line_error(rc, text, "other options (k_episodic: 1 -> 3)")), text)
     other = [*args]
     other[other.index("alfworld-small")] = "scienceworld-small"
     rc, text = run([*other, "--out", str(out)], work / "logs" / "identity-data.log")

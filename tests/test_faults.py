@@ -190,7 +190,7 @@ def test_two_writers_and_changed_options(tmp_path, capsys):
     assert main([*ARGS, "--out", str(out), "--limit", "5"]) == 0
     capsys.readouterr()
     assert main([*ARGS, "--out", str(out), "--k-episodic", "3"]) == 2
-    _one_line_error(capsys, "holds a run with other options (k_episodic: 5 -> 3)", "--force-new")
+    _one_line_error(capsys, "holds a run with other options (k_episodic: 1 -> 3)", "--force-new")  # ALFWorld fast
     assert main([*ARGS, "--out", str(out), "--k-episodic", "3", "--force-new"]) == 0
 
 
