@@ -29,6 +29,7 @@ from worldevolver.evals.grid.executor import make_executor
 from worldevolver.evals.grid.output import GridFile, write_grid
 from worldevolver.evals.grid.table2 import Table2Grid, table2_chains
 from worldevolver.evals.predict.config import PredictConfig
+from worldevolver.evals.runs.options import ENV_TUNED
 
 
 def _import_runner(_: int) -> int:
@@ -86,7 +87,7 @@ def main() -> None:
 
     base = PredictConfig(env="alfworld", data="alfworld-small", model=args.model, limit=args.n, cache_mode="live",
                          out=args.out).model_dump()
-    for key in ("env", "data", "method", "order_seed", "out"):
+    for key in ("env", "data", "method", "order_seed", "out", *ENV_TUNED):  # each chain: its own environment's
         base.pop(key)
     rows, walls, folders = [], {}, {}
     for workers in counts:

@@ -18,6 +18,7 @@ from worldevolver.evals.grid.output import write_grid
 from worldevolver.evals.grid.table2 import Table2Grid, table2_chains
 from worldevolver.evals.grid.worker import run_chain
 from worldevolver.evals.predict.config import PredictConfig
+from worldevolver.evals.runs.options import ENV_TUNED
 from worldevolver.memory import store
 
 ray = pytest.importorskip("ray")
@@ -36,7 +37,7 @@ def ray_local():
 def grid_in(out: Path) -> tuple[Table2Grid, list[ChainSpec]]:
     base = PredictConfig(env="alfworld", data="alfworld-small", method="retrieval-copy", limit=12, embedder="none",
                          out=str(out)).model_dump()
-    for key in ("env", "data", "method", "order_seed", "out"):
+    for key in ("env", "data", "method", "order_seed", "out", *ENV_TUNED):  # each chain: its own environment's
         base.pop(key)
     grid = Table2Grid(envs=["alfworld", "scienceworld"], data=["alfworld-small", "scienceworld-small"],
                       methods=["retrieval-copy"], orders=[0, 1], base=base, out=str(out))

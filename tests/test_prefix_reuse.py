@@ -87,3 +87,21 @@ def test_the_engine_keeps_the_kv_cache_across_calls(decoder):
     assert abs(again.logprobs[0] - second.logprobs[0]) <= 0.1
     assert engine.prompt_tokens_reused == (second.cached_prompt_tokens + again.cached_prompt_tokens
                                            + third.cached_prompt_tokens)
+
+
+@pytest.mark.live
+def test_forget_prefix_makes_the_next_prompt_decode_as_in_a_fresh_engine():
+    """After ``forget_prefix`` a prompt is evaluated whole: the same tokens and log-probs as in an engine that never
+    saw another prompt, so a run's records do not depend on the run before it in the process."""
+    from worldevolver.lm.llama_engine import LocalEngine
+
+    prompt = "You are a world model for a text game.\n\nState: a kitchen.\nAction: open fridge\nNext state:"
+    fresh = LocalEngine("gemma-3-270m").generate(prompt, max_tokens=8, stop=["\n"])
+    engine = LocalEngine("gemma-3-270m")
+    engine.generate("You are a world model for a text game.\n\nState: a hall.\nAction: look\nNext state:",
+                    max_tokens=8, stop=["\n"])
+    engine.forget_prefix()
+    after = engine.generate(prompt, max_tokens=8, stop=["\n"])
+    assert after.cached_prompt_tokens == 0
+    assert (after.text, after.tokens, after.logprobs) == (fresh.text, fresh.tokens, fresh.logprobs)
+    LocalEngine("gemma-3-270m").forget_prefix()  # an engine that never loaded its model: nothing to forget

@@ -299,6 +299,19 @@ class LocalEngine:
                               accepted_tokens=stats.accepted, decoder="lookup" if n_draft > 0 else "plain")
 
 
+    def forget_prefix(self) -> None:
+        """Evaluate the next prompt whole, reusing nothing of the previous one.
+
+        Where llama.cpp's kernels are not batch-invariant (its repacked Q4_K kernels on AVX-512: batches of 4
+        or more tokens move logits), a prompt evaluated after a shared prefix can decode differently from the
+        same prompt evaluated whole. A run calls this at its start, so its records do not depend on which run
+        the process served before (a grid's chains on 1 or 2 workers).
+        """
+        with self._lock:
+            if self._llm is not None:
+                self._llm.reset()
+
+
 def _env_flag(name: str) -> bool:
     return os.environ.get(name, "0").strip().lower() not in {"0", "false", "no", "off", ""}
 

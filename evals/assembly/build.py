@@ -179,7 +179,17 @@ class Components:
 
 
 def build_lm(config: LMConfig) -> Any:
-    """The backbone of a run: the one place that builds an LM from a spec."""
+    """The backbone of a run: the one place that builds an LM from a spec.
+
+    The embedded model's prompt cache is emptied first
+    (:meth:`~worldevolver.lm.llama_engine.LocalEngine.forget_prefix`): a run's records must not depend on
+    the run the process served before it.
+    """
+    from worldevolver.lm.llama_engine import get_engine
+    from worldevolver.lm.local_name import is_local_model
+
+    if is_local_model(config.model):
+        get_engine(config.model.split("/", 1)[-1]).forget_prefix()
     return make_lm(config)
 
 
